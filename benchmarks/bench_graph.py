@@ -15,13 +15,20 @@ transmission until the controller answered, so lateness stays 0 and a slow graph
 lower achieved rate instead) and free-running (``lockstep: false``: sim time never waits, so a
 late answer makes a late or unscheduled transmission).
 
+A rate's schedule target is judged on the *achieved* rate (sim seconds per wall second over the
+run): lockstep slows sim time when the graph cannot keep up, so the nominal rate overstates it.
+Free-running turns a wall latency L into a sim delay L x rate, so it keeps a 1 ms (sim)
+schedule only while L < 1 ms / rate: it emulates network delay and is reported, not targeted.
+
 Latency: the recorder runs on wall time (use_sim_time false), so each message's bag log time is
 its wall arrival at the recorder. Measurement and cmd_vel are paired by stamp; latency = arrival
 of the command - arrival of the measurement (both at the recorder, so the transport delay to it
-cancels to first order). The nodes' own /diagnostics latency statistics (decide_wall,
+cancels to first order). It is measured at real time (the shipped real_time_factor, the
+headline) and at 40x, where /clock and the pose topics arrive 40 times as often in wall time
+and compete for the two cores. The nodes' own /diagnostics latency statistics (decide_wall,
 filter_step_wall, the plant's lockstep_answer_wall: mean and max) are read from the same bag.
 
-    .venv/bin/python benchmarks/bench_graph.py [--rates 5 10 20 40] [--out FILE]
+    .venv/bin/python benchmarks/bench_graph.py [--rates 5 10 20 40] [--latency-rates 1 40] [--out FILE]
 """
 
 from __future__ import annotations
@@ -137,7 +144,20 @@ def run_once(rate: float, lockstep: bool, duration: float, policy: str, workdir:
     return record, latency
 
 
-def run(rates: list[float], duration: float, latency_duration: float, latency_rate: float) -> dict:
+def latency_summary(rate: float, duration: float, record: dict, latency: np.ndarray) -> dict:
+    """Percentiles of one lockstep latency run; the target is judged at real time (rate 1)."""
+    summary = {"real_time_factor": rate, "lockstep": True, "duration_sim_s": duration, "samples": int(latency.size),
+               "p50_ms": float(np.median(latency)) if latency.size else None,
+               "p99_ms": float(np.percentile(latency, 99)) if latency.size else None,
+               "max_ms": float(latency.max()) if latency.size else None,
+               "achieved_real_time_factor": record.get("achieved_real_time_factor"),
+               "node_latency": record.get("node_latency", {}), "exit_ok": record["exit_ok"],
+               "target_p99_ms": TARGET_LATENCY_P99_MS}
+    summary["meets_target"] = bool(latency.size and summary["p99_ms"] <= TARGET_LATENCY_P99_MS)
+    return summary
+
+
+def run(rates: list[float], duration: float, latency_duration: float, latency_rates: list[float]) -> dict:
     policy, policy_note = controller_policy()
     with tempfile.TemporaryDirectory(prefix="bench_graph_") as workdir:
         workdir = Path(workdir)
@@ -148,30 +168,30 @@ def run(rates: list[float], duration: float, latency_duration: float, latency_ra
                 print(f"  graph rate {rate:g}x lockstep={lockstep}: kept={runs[-1]['kept_schedule']} "
                       f"max lateness {runs[-1].get('max_lateness_ms')} ms, "
                       f"unscheduled {runs[-1].get('unscheduled_transmissions')}", flush=True)
-        latency_run, latency = run_once(latency_rate, True, latency_duration, policy, workdir, label="latency_")
-    highest = {}
+        latencies = []
+        for rate in latency_rates:
+            record, latency = run_once(rate, True, latency_duration, policy, workdir, label="latency_")
+            latencies.append(latency_summary(rate, latency_duration, record, latency))
+            print(f"  latency at {rate:g}x: p50 {latencies[-1]['p50_ms']} ms, p99 {latencies[-1]['p99_ms']} ms "
+                  f"({latencies[-1]['samples']} samples)", flush=True)
+    highest, achieved = {}, {}
     for lockstep in (True, False):
-        passing = [r["real_time_factor"] for r in runs if r["lockstep"] == lockstep and r["kept_schedule"]]
-        highest["lockstep" if lockstep else "free_running"] = max(passing, default=0.0)
+        passing = [r for r in runs if r["lockstep"] == lockstep and r["kept_schedule"]]
+        mode = "lockstep" if lockstep else "free_running"
+        highest[mode] = max((r["real_time_factor"] for r in passing), default=0.0)
+        achieved[mode] = max((r.get("achieved_real_time_factor", 0.0) for r in passing), default=0.0)
     return {
         "benchmark": "ROS graph: schedule keeping per real-time factor; measurement-to-cmd_vel latency",
         "policy": policy_note,
         "duration_sim_s": duration,
         "runs": runs,
         "highest_rate_kept_schedule": highest,
+        "highest_achieved_rate_kept_schedule": achieved,
         "target_rate": TARGET_RATE,
-        "meets_rate_target": {mode: rate >= TARGET_RATE for mode, rate in highest.items()},
-        "latency": {
-            "real_time_factor": latency_rate, "lockstep": True, "duration_sim_s": latency_duration,
-            "samples": int(latency.size),
-            "p50_ms": float(np.median(latency)) if latency.size else None,
-            "p99_ms": float(np.percentile(latency, 99)) if latency.size else None,
-            "max_ms": float(latency.max()) if latency.size else None,
-            "node_latency": latency_run.get("node_latency", {}),
-            "exit_ok": latency_run["exit_ok"],
-            "target_p99_ms": TARGET_LATENCY_P99_MS,
-            "meets_target": bool(latency.size and np.percentile(latency, 99) <= TARGET_LATENCY_P99_MS),
-        },
+        "meets_rate_target": {mode: rate >= TARGET_RATE for mode, rate in achieved.items()},
+        "latency_runs": latencies,
+        # The headline: the slowest rate run, real time by default (what a robot would see).
+        "latency": latencies[0],
     }
 
 
@@ -179,13 +199,15 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rates", type=float, nargs="+", default=[5.0, 10.0, 20.0, 40.0])
     parser.add_argument("--duration", type=float, default=12.0, help="sim seconds per rate run")
-    parser.add_argument("--latency-duration", type=float, default=300.0, help="sim seconds of the latency run")
-    parser.add_argument("--latency-rate", type=float, default=40.0, help="real-time factor of the latency run")
+    parser.add_argument("--latency-duration", type=float, default=240.0, help="sim seconds of each latency run")
+    parser.add_argument("--latency-rates", type=float, nargs="+", default=[1.0, 40.0],
+                        help="real-time factors of the latency runs; the slowest is the headline (default: "
+                             "real time, as shipped, and 40x as a stress run)")
     parser.add_argument("--out", type=Path, default=None, help="JSON output (default: print only)")
     args = parser.parse_args(argv)
-    if min(args.rates) <= 0 or args.duration <= 0 or args.latency_duration <= 0 or args.latency_rate <= 0:
+    if min(args.rates + args.latency_rates) <= 0 or args.duration <= 0 or args.latency_duration <= 0:
         parser.error("rates and durations must be > 0")
-    result = run(sorted(args.rates), args.duration, args.latency_duration, args.latency_rate)
+    result = run(sorted(args.rates), args.duration, args.latency_duration, sorted(args.latency_rates))
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=2) + "\n")

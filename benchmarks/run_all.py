@@ -39,7 +39,8 @@ BENCHMARKS = {
     "taumax": ("bench_taumax", [], ["--batch", "1000"]),
     "approximators": ("bench_approximators", [], ["--quick"]),
     "simulation": ("bench_simulation", ["--episodes", "20"], ["--episodes", "1"]),
-    "graph": ("bench_graph", [], ["--rates", "20", "--duration", "3", "--latency-duration", "6"]),
+    "graph": ("bench_graph", [], ["--rates", "20", "--duration", "3", "--latency-duration", "6",
+                                           "--latency-rates", "20"]),
     "recorder": ("bench_recorder", ["--duration", "60", "--rates", "2000", "--domain-id", "90"],
                  ["--duration", "1", "--rates", "2000", "--domain-id", "90"]),
 }
@@ -135,17 +136,21 @@ def summary_rows(results: dict) -> list[tuple[str, str, str, str]]:
     if r and "error" not in r:
         for mode, label in (("lockstep", "lockstep (default)"), ("free_running", "free-running")):
             runs = [run for run in r["runs"] if run["lockstep"] == (mode == "lockstep")]
-            rows.append((f"Graph: highest real-time factor keeping schedule, {label}",
-                         f"{_fmt(r['highest_rate_kept_schedule'][mode])}x (per nominal rate: max lateness ms, "
+            target, met = f"achieved >= {r['target_rate']:g}x", _met(r["meets_rate_target"][mode])
+            if mode == "free_running":  # a delay emulator: sim delay = wall latency x rate (bench_graph docstring)
+                target, met = "(emulates delay)", ""
+            rows.append((f"Graph: highest achieved real-time factor keeping schedule, {label}",
+                         f"{_fmt(r['highest_achieved_rate_kept_schedule'][mode], 2)}x (per nominal rate: max lateness ms, "
                          "unscheduled transmissions, achieved rate: "
                          + "; ".join(f"{run['real_time_factor']:g}x: {_fmt(run.get('max_lateness_ms'))}, "
                                      f"{run.get('unscheduled_transmissions')}, "
                                      f"{_fmt(run.get('achieved_real_time_factor'), 2)}x" for run in runs) + ")",
-                         f">= {r['target_rate']:g}x", _met(r["meets_rate_target"][mode])))
-        lat = r["latency"]
-        rows.append((f"Graph: measurement -> cmd_vel wall latency, p50 / p99 ({lat['samples']} samples, "
-                     f"{lat['real_time_factor']:g}x lockstep)", f"{_fmt(lat['p50_ms'])} / {_fmt(lat['p99_ms'])} ms",
-                     f"p99 <= {lat['target_p99_ms']:g} ms", _met(lat["meets_target"])))
+                         target, met))
+        for index, lat in enumerate(r["latency_runs"]):
+            rows.append((f"Graph: measurement -> cmd_vel wall latency, p50 / p99 ({lat['samples']} samples, "
+                         f"{lat['real_time_factor']:g}x lockstep)", f"{_fmt(lat['p50_ms'])} / {_fmt(lat['p99_ms'])} ms",
+                         f"p99 <= {lat['target_p99_ms']:g} ms" if index == 0 else "(stress run)",
+                         _met(lat["meets_target"]) if index == 0 else ""))
     r = results.get("recorder")
     if r and "error" not in r:
         for run in r["runs"]:

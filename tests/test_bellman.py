@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
-from selftrig_ros.core.bellman import BellmanOperator, BellmanSettings
+from selftrig_ros.core.bellman import BellmanOperator, BellmanSettings, FlooredValue
 from selftrig_ros.core.config import CostParams, ProblemConfig
 from selftrig_ros.core.errors import ConfigError, InvalidInputError, ShapeError
 from selftrig_ros.core.quadrature import golden_section_minimize, simpson_rule, tensor_expectation_rule
@@ -171,3 +171,22 @@ def test_value_lower_bound_is_a_subsolution_so_projecting_onto_it_keeps_the_fixe
     result = operator(x, w_hat, lambda f: np.zeros(f.shape[0]))
     assert np.all(result.value >= lower)
     np.testing.assert_allclose(lower, 15.0 / (1.0 - 0.96 ** (0.3 + 0.2 * np.abs(w_hat[:, 1]))))
+
+
+def test_floored_value_shortcut_equals_the_general_projection():
+    """An operator that knows V_lb of the successors evaluates only the excess; same numbers."""
+    rng = np.random.default_rng(11)
+    x, w_hat = random_states(rng, 200, spread=30.0)
+    problem = ProblemConfig()
+    tau_max = lambda w: 0.3 + 0.2 * np.abs(w[:, 1])
+    # Negative excess in places, so the projection onto V_lb is exercised too.
+    excess = lambda f: quadratic_value(f) - 90.0
+    floored = FlooredValue(excess, problem=problem, tau_max=tau_max)
+    operator = BellmanOperator(problem=problem, tau_max=tau_max)
+    assert operator._knows_floor_of(floored)
+    fast = operator(x, w_hat, floored)
+    general = operator(x, w_hat, lambda f: floored(f))
+    np.testing.assert_allclose(fast.value, general.value, rtol=1e-13)
+    np.testing.assert_array_equal(fast.tau_star, general.tau_star)
+    other_provider = BellmanOperator(problem=problem, tau_max=lambda w: 0.3 + 0.2 * np.abs(w[:, 1]))
+    assert not other_provider._knows_floor_of(floored)

@@ -102,3 +102,12 @@ def test_control_law_is_finite_at_zero_heading_error():
 @pytest.mark.parametrize("angle, expected", [(np.pi, np.pi), (-np.pi, np.pi), (3 * np.pi, np.pi), (0.5, 0.5)])
 def test_wrap_angle_range(angle, expected):
     assert wrap_angle(np.array(angle)) == pytest.approx(expected)
+
+
+def test_wrap_angle_agrees_with_atan2_on_a_wide_range():
+    rng = np.random.default_rng(7)
+    angle = np.concatenate([rng.uniform(-200.0, 200.0, 20000), np.pi * np.arange(-41, 42), np.nextafter(np.pi, 4.0) * np.arange(-9, 10)])
+    wrapped = wrap_angle(angle)
+    assert np.all(wrapped > -np.pi) and np.all(wrapped <= np.pi)
+    np.testing.assert_allclose(np.cos(wrapped), np.cos(angle), atol=1e-12)
+    np.testing.assert_allclose(np.sin(wrapped), np.sin(angle), atol=1e-12)

@@ -89,11 +89,42 @@ class BellmanResult:
 
 def clip_states(x: np.ndarray, x_half_width: float) -> tuple[np.ndarray, int]:
     """Clip x1, x2 to C_x and wrap x3; returns the states and how many rows were clipped."""
-    outside = (np.abs(x[:, :2]) > x_half_width).any(axis=1)
     clipped = x.copy()
-    clipped[:, :2] = np.clip(x[:, :2], -x_half_width, x_half_width)
     clipped[:, 2] = wrap_angle(x[:, 2])
-    return clipped, int(outside.sum())
+    return clipped, _clip_positions(clipped, x_half_width)
+
+
+def _clip_positions(x: np.ndarray, x_half_width: float) -> int:
+    """Clip x1, x2 of (N, 3) states to C_x in place; returns how many rows were outside."""
+    positions = x[:, :2]
+    outside = int(np.count_nonzero((np.abs(positions) > x_half_width).any(axis=1)))
+    if outside:
+        np.minimum(np.maximum(positions, -x_half_width, out=positions), x_half_width, out=positions)
+    return outside
+
+
+class FlooredValue:
+    """A value function written as V(f) = V_lb(w_hat) + excess(f) (Callable like ValueFunction).
+
+    V_lb is :meth:`BellmanOperator.value_lower_bound` of the problem and tau_max provider
+    given here. An operator for the same problem and the same provider object knows V_lb of
+    every successor already, so it evaluates only ``excess`` there: V_lb + max(excess, 0) is
+    exactly the projection max(V, V_lb) it applies to any value function, without a tau_max
+    lookup per successor row.
+    """
+
+    def __init__(self, excess: ValueFunction, *, problem: ProblemConfig, tau_max) -> None:
+        self.excess = excess
+        self.problem = problem
+        self.tau_max = tau_max
+        self._operator = BellmanOperator(problem=problem, tau_max=tau_max)
+
+    def __call__(self, features: np.ndarray) -> np.ndarray:
+        features = as_batch(features, 5, "features")
+        return self._operator.value_lower_bound(features[:, 3:]) + self.excess(features)
+
+    def lower_bound(self, w_hat: np.ndarray) -> np.ndarray:
+        return self._operator.value_lower_bound(w_hat)
 
 
 class BellmanOperator:
@@ -167,14 +198,25 @@ class BellmanOperator:
         m = self._e_w_weights.size
         cost = self.problem.cost
         u = control_law(x, w_hat, self.problem.gains)
-        rep = np.repeat(np.arange(n), k * m)
-        taus = np.repeat(tau.reshape(-1), m)
-        w_true = w_hat[rep] - np.tile(self._e_w, (n * k, 1))
-        running, x_end = interval_outcome(x[rep], u[rep], w_true, taus, cost, self.settings.time_order)
-        x_end, clipped = clip_states(x_end, self.problem.domain.x_half_width)
-        v_next = np.maximum(value_fn(np.concatenate([x_end, w_hat[rep]], axis=1)), value_floor[rep])
-        outcome = running + cost.sampling_cost + self.discount(taus) * v_next
-        return (outcome.reshape(n, k, m) @ self._e_w_weights), clipped
+        # Axes (state, interval, e_w node): per-state and per-interval work is not repeated.
+        w_true = w_hat[:, None, None, :] - self._e_w[None, None, :, :]
+        running, x_end = interval_outcome(x[:, None, None, :], u[:, None, None, :], w_true, tau[:, :, None],
+                                          cost, self.settings.time_order)
+        successors = np.empty((n, k * m, 5))
+        successors[:, :, :3] = x_end.reshape(n, k * m, 3)
+        successors[:, :, 3:] = w_hat[:, None, :]
+        successors = successors.reshape(n * k * m, 5)
+        clipped = _clip_positions(successors[:, :3], self.problem.domain.x_half_width)
+        floor = np.repeat(value_floor, k * m)
+        if self._knows_floor_of(value_fn):
+            v_next = floor + np.maximum(value_fn.excess(successors), 0.0)
+        else:
+            v_next = np.maximum(value_fn(successors), floor)
+        outcome = running + cost.sampling_cost + self.discount(tau)[:, :, None] * v_next.reshape(n, k, m)
+        return outcome @ self._e_w_weights, clipped
+
+    def _knows_floor_of(self, value_fn) -> bool:
+        return isinstance(value_fn, FlooredValue) and value_fn.tau_max is self.tau_max and value_fn.problem == self.problem
 
     def __call__(self, x, w_hat, value_fn: ValueFunction) -> BellmanResult:
         """Apply M to ``value_fn`` at states x (N, 3) with transmitted references w_hat (N, 2)."""

@@ -26,10 +26,17 @@ import numpy as np
 from selftrig_ros.core.config import CostParams, Gains
 
 
+_TWO_PI = 2.0 * np.pi
+
+
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """Wrap angles to (-pi, pi]."""
-    wrapped = np.mod(np.asarray(angle, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
-    return np.where(wrapped == -np.pi, np.pi, wrapped)
+    angle = np.asarray(angle, dtype=np.float64)
+    # ceil((a - pi) / 2 pi) turns pi into 0 turns and -pi into -1, hence (-pi, pi]; np.mod
+    # costs five times as much on the hot path. At odd multiples of pi rounding can land a few
+    # ulp beyond either end: those are pi.
+    wrapped = angle - _TWO_PI * np.ceil((angle - np.pi) * (1.0 / _TWO_PI))
+    return np.minimum(np.where(wrapped <= -np.pi, wrapped + _TWO_PI, wrapped), np.pi)
 
 
 def _sinc(z: np.ndarray) -> np.ndarray:
@@ -126,32 +133,38 @@ def flow(x: np.ndarray, u: np.ndarray, w_true: np.ndarray, t: np.ndarray) -> np.
     w_true : (N, 2) true velocity (v_r, w_r) of R2 over the interval.
     t : (N,) elapsed times [s], or (N, K) for K time points per state.
 
+    More generally x (..., 3), u (..., 2), w_true (..., 2) and t (...) broadcast against each
+    other (without their component axis); a t with one axis more than the batch shape of x is
+    the (N, K) case above. Broadcasting is how the Bellman operator avoids repeating per-state
+    work over its intervals and e_w nodes.
+
     Returns
     -------
-    (N, 3) error at time t, or (N, K, 3) for a (N, K) time array.
+    (N, 3) error at time t, or (N, K, 3) for a (N, K) time array; in general the broadcast
+    batch shape followed by 3.
     """
     t = np.asarray(t, dtype=np.float64)
-    if t.ndim == 2:
-        x_b, u_b, w_b = x[:, None, :], u[:, None, :], w_true[:, None, :]
-    else:
-        x_b, u_b, w_b = x, u, w_true
+    if t.ndim == x.ndim:
+        x, u, w_true = x[..., None, :], u[..., None, :], w_true[..., None, :]
     # Hot path of every Bellman backup: one sin/cos pair per robot and time point, the rest
     # by angle-addition identities (cos(w t) = 1 - 2 sin^2(w t / 2), sin(w t) = 2 sin cos).
-    half_turn = 0.5 * u_b[..., 1] * t
-    half_turn_ref = 0.5 * w_b[..., 1] * t
+    half_turn = 0.5 * u[..., 1] * t
+    half_turn_ref = 0.5 * w_true[..., 1] * t
     cos_h, sin_h = np.cos(half_turn), np.sin(half_turn)
     cos_hr, sin_hr = np.cos(half_turn_ref), np.sin(half_turn_ref)
-    chord = u_b[..., 0] * t * _sin_over(sin_h, half_turn)
-    chord_ref = w_b[..., 0] * t * _sin_over(sin_hr, half_turn_ref)
-    cos_3, sin_3 = np.cos(x_b[..., 2]), np.sin(x_b[..., 2])
-    px = x_b[..., 0] + chord_ref * (cos_3 * cos_hr - sin_3 * sin_hr) - chord * cos_h
-    py = x_b[..., 1] + chord_ref * (sin_3 * cos_hr + cos_3 * sin_hr) - chord * sin_h
+    chord = u[..., 0] * t * _sin_over(sin_h, half_turn)
+    chord_ref = w_true[..., 0] * t * _sin_over(sin_hr, half_turn_ref)
+    cos_3, sin_3 = np.cos(x[..., 2]), np.sin(x[..., 2])
+    px = x[..., 0] + chord_ref * (cos_3 * cos_hr - sin_3 * sin_hr) - chord * cos_h
+    py = x[..., 1] + chord_ref * (sin_3 * cos_hr + cos_3 * sin_hr) - chord * sin_h
     cos_turn = 1.0 - 2.0 * sin_h * sin_h
     sin_turn = 2.0 * sin_h * cos_h
-    return np.stack(
-        [cos_turn * px + sin_turn * py, -sin_turn * px + cos_turn * py, wrap_angle(x_b[..., 2] + (w_b[..., 1] - u_b[..., 1]) * t)],
-        axis=-1,
-    )
+    heading = x[..., 2] + (w_true[..., 1] - u[..., 1]) * t
+    out = np.empty(np.broadcast_shapes(px.shape, heading.shape) + (3,))
+    out[..., 0] = cos_turn * px + sin_turn * py
+    out[..., 1] = cos_turn * py - sin_turn * px
+    out[..., 2] = wrap_angle(heading)
+    return out
 
 
 def _sin_over(sin_z: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -203,7 +216,8 @@ def interval_outcome(
 
     Parameters
     ----------
-    x : (N, 3), u : (N, 2), w_true : (N, 2), tau : (N,).
+    x : (N, 3), u : (N, 2), w_true : (N, 2), tau : (N,); or, as in :func:`flow`, any batch
+    shapes that broadcast against each other.
 
     Returns
     -------
@@ -211,14 +225,15 @@ def interval_outcome(
     x_end : (N, 3) error at time tau.
     """
     unit_nodes, unit_weights = gauss_legendre(order)
-    times = tau[:, None] * np.append(unit_nodes, 1.0)[None, :]
-    states = flow(x, u, w_true, times)
-    state_cost = np.einsum("nkd,d->nk", states[:, :-1] ** 2, np.asarray(cost.q))
+    tau = np.asarray(tau, dtype=np.float64)
+    times = tau[..., None] * np.append(unit_nodes, 1.0)
+    states = flow(x[..., None, :], u[..., None, :], w_true[..., None, :], times)
+    state_cost = (states[..., :-1, :] ** 2) @ np.asarray(cost.q)
     input_cost = (u**2) @ np.asarray(cost.r)
     rate = cost.log_gamma if cost.discounting == "smdp" else 0.0
-    discount = np.exp(rate * times[:, :-1])
-    running = tau * (((state_cost + input_cost[:, None]) * discount) @ unit_weights)
-    return running, states[:, -1]
+    discount = np.exp(rate * times[..., :-1])
+    running = tau * (((state_cost + input_cost[..., None]) * discount) @ unit_weights)
+    return running, states[..., -1, :]
 
 
 def discounted_stage_cost(

@@ -41,6 +41,12 @@ class Policy(Protocol):
     def decide(self, estimate: np.ndarray, w_hat: np.ndarray) -> Decision: ...
 
 
+def held_input(problem: ProblemConfig, estimate, w_hat) -> np.ndarray:
+    """u = control_law(x_hat, w_hat) (2,): what every policy holds; it does not depend on tau, so a
+    controller can send it before the (slower) decision on the interval."""
+    return _inputs(problem, estimate, w_hat)[2]
+
+
 def _inputs(problem: ProblemConfig, estimate, w_hat) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     x = as_batch(estimate, 3, "estimate")
     w = as_batch(w_hat, 2, "reference measurement")
@@ -120,13 +126,14 @@ class AdpPolicy:
         if x.shape[0] != w.shape[0]:
             raise ConfigError(f"estimates and references differ in length: {x.shape[0]} vs {w.shape[0]}")
         lower, upper = self._operator.bounds(w)
+        floor = self._operator.value_lower_bound(w, upper)
         coarse = lower[:, None] + (upper - lower)[:, None] * self._coarse[None, :]
-        q_coarse = self._operator.q_values(x, w, coarse, self._value_fn)[0]
+        q_coarse = self._operator.q_values(x, w, coarse, self._value_fn, floor)[0]
         best = np.argmin(q_coarse, axis=1)[:, None]
         left = np.take_along_axis(coarse, np.maximum(best - 1, 0), 1)
         right = np.take_along_axis(coarse, np.minimum(best + 1, coarse.shape[1] - 1), 1)
         fine = left + (right - left) * self._fine[None, :]
-        q_fine = self._operator.q_values(x, w, fine, self._value_fn)[0]
+        q_fine = self._operator.q_values(x, w, fine, self._value_fn, floor)[0]
         taus = np.concatenate([coarse, fine], axis=1)
         qs = np.concatenate([q_coarse, q_fine], axis=1)
         pick = np.argmin(qs, axis=1)[:, None]

@@ -27,10 +27,13 @@ def as_batch(values, width: int, name: str) -> np.ndarray:
         array = array[None, :]
     if array.ndim != 2 or array.shape[1] != width:
         raise ShapeError(f"{name} must have shape (N, {width}) or ({width},), got {array.shape}")
-    finite = np.isfinite(array).all(axis=1)
-    if not finite.all():
-        row = int(np.flatnonzero(~finite)[0])
-        raise InvalidInputError(f"{name} has a non-finite entry at row {row}: {array[row].tolist()}")
+    # One reduction decides the common case; the sum of finite entries can still overflow, so
+    # only a non-finite sum pays for the row-wise search.
+    if not np.isfinite(array.sum()):
+        finite = np.isfinite(array).all(axis=1)
+        if not finite.all():
+            row = int(np.flatnonzero(~finite)[0])
+            raise InvalidInputError(f"{name} has a non-finite entry at row {row}: {array[row].tolist()}")
     return array
 
 

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from selftrig_ros.core.approximators import ValueApproximator, desired_properties, make_approximator
-from selftrig_ros.core.bellman import BellmanOperator, BellmanSettings
+from selftrig_ros.core.bellman import BellmanOperator, BellmanSettings, FlooredValue
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.validation import as_batch
@@ -90,22 +90,21 @@ class TrainingConfig:
 class LowerBoundedValue:
     """V(f) = V_lb(w_hat) + inner(f): an approximator that learns the excess over the lower bound.
 
-    Implements the ValueApproximator protocol by delegation; the saved state and config are the
-    inner approximator's (the model card records the baseline, see :func:`load_value_function`).
+    Implements the ValueApproximator protocol by delegation; ``predict`` is a
+    :class:`~selftrig_ros.core.bellman.FlooredValue`, so Bellman operators for the same problem
+    and tau_max provider skip the per-successor lookup of V_lb. The saved state and config are
+    the inner approximator's (the model card records the baseline, see :func:`load_value_function`).
     """
 
-    def __init__(self, inner: ValueApproximator, lower_bound: Callable[[np.ndarray], np.ndarray]) -> None:
+    def __init__(self, inner: ValueApproximator, *, problem: ProblemConfig, tau_max) -> None:
         self.inner = inner
-        self._lower_bound = lower_bound
         self.kind = inner.kind
-
-    def predict(self, features: np.ndarray) -> np.ndarray:
-        features = as_batch(features, 5, "features")
-        return self._lower_bound(features[:, 3:]) + self.inner.predict(features)
+        self.predict = FlooredValue(inner.predict, problem=problem, tau_max=tau_max)
 
     def fit_step(self, features: np.ndarray, targets: np.ndarray) -> float:
         features = as_batch(features, 5, "features")
-        return self.inner.fit_step(features, np.asarray(targets, dtype=np.float64) - self._lower_bound(features[:, 3:]))
+        excess = np.asarray(targets, dtype=np.float64) - self.predict.lower_bound(features[:, 3:])
+        return self.inner.fit_step(features, excess)
 
     def state_dict(self):
         return self.inner.state_dict()
@@ -120,13 +119,15 @@ class LowerBoundedValue:
         self.inner.set_step_scale(scale)
 
     def clone(self) -> "LowerBoundedValue":
-        return LowerBoundedValue(self.inner.clone(), self._lower_bound)
+        return LowerBoundedValue(self.inner.clone(), problem=self.predict.problem, tau_max=self.predict.tau_max)
 
 
 def with_baseline(inner: ValueApproximator, baseline: str, operator: BellmanOperator) -> ValueApproximator:
     if baseline not in BASELINES:
         raise ModelFileError(f"unknown value baseline {baseline!r} (known: {', '.join(BASELINES)})")
-    return LowerBoundedValue(inner, operator.value_lower_bound) if baseline == "sampling_lower_bound" else inner
+    if baseline == "none":
+        return inner
+    return LowerBoundedValue(inner, problem=operator.problem, tau_max=operator.tau_max)
 
 
 @dataclass

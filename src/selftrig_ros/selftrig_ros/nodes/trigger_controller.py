@@ -9,9 +9,10 @@ selftrig/next_transmission) subscribers, it publishes the initial latched schedu
 the plant's start signal.
 
 Per transmission t_i: the estimate (stamp t_i) is paired with the reference measurement of the
-same stamp (or with the last one when selftrig/transmission_lost reports t_i lost); the policy
-decides; the node publishes, in this order, cmd_vel (TwistStamped, frame base_link, stamp t_i,
-linear.x = v, angular.z = w), selftrig/tau (Vector3Stamped, stamp t_i, x = tau, y = tau_max,
+same stamp (or with the last one when selftrig/transmission_lost reports t_i lost); the node
+publishes cmd_vel (TwistStamped, frame base_link, stamp t_i, linear.x = v, angular.z = w: the
+control law, which does not depend on the interval) at once; then the policy decides and the
+node publishes selftrig/tau (Vector3Stamped, stamp t_i, x = tau, y = tau_max,
 z = tau_min) and selftrig/next_transmission (Header, stamp t_i + tau, latched).
 """
 
@@ -31,6 +32,7 @@ from std_msgs.msg import Header
 from selftrig_ros.core.config import Gains, NoiseModel, ProblemConfig
 from selftrig_ros.core.errors import ModelFileError
 from selftrig_ros.core.paths import default_models_dir
+from selftrig_ros.core.policies import held_input, make_policy
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, ConfiguredNode, MessageGate,
                                        ParameterError, param, pose_values, quaternion_to_yaw, run_node,
                                        to_stamp, topic_qos, twist_values)
@@ -79,8 +81,6 @@ def build_policy(cfg: ControllerParams, problem: ProblemConfig, tau_max=None):
     ConfigError
         Invalid provider or policy settings.
     """
-    from selftrig_ros.core.policies import make_policy
-
     if tau_max is None:
         from selftrig_ros.core.taumax import make_tau_max
 
@@ -218,24 +218,28 @@ class TriggerController(ConfiguredNode):
         self._lost = {s for s in self._lost if s > self._last_decided}
 
     def _decide(self, stamp: int, estimate: np.ndarray, w_hat: np.ndarray) -> None:
+        # The held input does not depend on tau: send it first, so the robot does not wait for
+        # the decision on the interval.
+        self._last_decided = stamp
+        header_stamp = to_stamp(stamp)
+        u = held_input(self._problem, estimate, w_hat)
+        cmd = TwistStamped()
+        cmd.header.stamp, cmd.header.frame_id = header_stamp, ROBOT_FRAME
+        cmd.twist.linear.x, cmd.twist.angular.z = float(u[0]), float(u[1])
+        self._cmd_pub.publish(cmd)
+        self.diagnostics.published("cmd_vel")
         started = time.perf_counter()
         decision = self.policy.decide(estimate, w_hat)
         self.diagnostics.latency("decide_wall", time.perf_counter() - started)
-        self._last_decided = stamp
-        if not (math.isfinite(decision.tau) and decision.tau > 0 and np.isfinite(decision.u).all()):
-            self._gate.reject("selftrig/estimate", "policy_output_invalid", f"tau={decision.tau!r}, u={decision.u!r}")
+        if not (math.isfinite(decision.tau) and decision.tau > 0):
+            self._gate.reject("selftrig/estimate", "policy_output_invalid", f"tau={decision.tau!r}")
             return
-        header_stamp = to_stamp(stamp)
-        cmd = TwistStamped()
-        cmd.header.stamp, cmd.header.frame_id = header_stamp, ROBOT_FRAME
-        cmd.twist.linear.x, cmd.twist.angular.z = float(decision.u[0]), float(decision.u[1])
-        self._cmd_pub.publish(cmd)
         tau_msg = Vector3Stamped()
         tau_msg.header.stamp = header_stamp
         tau_msg.vector.x, tau_msg.vector.y, tau_msg.vector.z = decision.tau, decision.tau_max, self._problem.tau_min
         self._tau_pub.publish(tau_msg)
         self._schedule_pub.publish(Header(stamp=to_stamp(stamp + round(decision.tau * NS_PER_S)), frame_id=""))
-        for topic in ("cmd_vel", "selftrig/tau", "selftrig/next_transmission"):
+        for topic in ("selftrig/tau", "selftrig/next_transmission"):
             self.diagnostics.published(topic)
         self.diagnostics.set_status("last_expected_cost", f"{decision.expected_cost:.6g}")
 
