@@ -4,7 +4,7 @@ The value network is models/value_net.pt when present, else a freshly initialise
 ``make_approximator({"kind": "mlp"}, ...)`` (the same architecture and cost; the values, hence
 the chosen tau, differ). ``torch.set_num_threads(1)`` as in the ROS nodes. Every decision is
 at a different state (x uniform on [-1, 1]^2 x [-pi, pi], w_hat uniform on the Domain box) and
-is timed alone with perf_counter_ns after a warm-up. Target: p99 <= 1 ms.
+is timed alone with perf_counter_ns after a warm-up. OpenBLAS runs one thread, as in the nodes. Target: p99 <= 1 ms.
 
     .venv/bin/python benchmarks/bench_decision.py [--decisions 5000] [--profile] [--out FILE]
 """
@@ -15,9 +15,12 @@ import argparse
 import cProfile
 import io
 import json
+import os
 import pstats
 import time
 from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as in the nodes (selftrig_ros.nodes); before numpy loads
 
 import numpy as np
 import torch

@@ -40,8 +40,8 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
 
 
 def _sinc(z: np.ndarray) -> np.ndarray:
-    """sin(z) / z with the removable singularity at 0 (numpy's sinc is normalised by pi)."""
-    return np.sinc(z / np.pi)
+    """sin(z) / z with the removable singularity at 0 (numpy's sinc is normalised by pi and slower)."""
+    return _sin_over(np.sin(z), z)
 
 
 def tracking_error(pose_r1: np.ndarray, pose_r2: np.ndarray) -> np.ndarray:
@@ -197,6 +197,15 @@ def gauss_legendre(order: int) -> tuple[np.ndarray, np.ndarray]:
     return nodes, weights
 
 
+@lru_cache(maxsize=16)
+def _time_points(order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes on [0, 1] followed by the end point 1, and the node weights (read-only)."""
+    nodes, weights = gauss_legendre(order)
+    points = np.append(nodes, 1.0)
+    points.flags.writeable = False
+    return points, weights
+
+
 def interval_outcome(
     x: np.ndarray,
     u: np.ndarray,
@@ -224,9 +233,9 @@ def interval_outcome(
     cost : (N,) running cost, the sampling cost S not included.
     x_end : (N, 3) error at time tau.
     """
-    unit_nodes, unit_weights = gauss_legendre(order)
+    nodes_and_end, unit_weights = _time_points(order)
     tau = np.asarray(tau, dtype=np.float64)
-    times = tau[..., None] * np.append(unit_nodes, 1.0)
+    times = tau[..., None] * nodes_and_end
     states = flow(x[..., None, :], u[..., None, :], w_true[..., None, :], times)
     state_cost = (states[..., :-1, :] ** 2) @ np.asarray(cost.q)
     input_cost = (u**2) @ np.asarray(cost.r)

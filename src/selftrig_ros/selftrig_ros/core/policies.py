@@ -129,15 +129,16 @@ class AdpPolicy:
         floor = self._operator.value_lower_bound(w, upper)
         coarse = lower[:, None] + (upper - lower)[:, None] * self._coarse[None, :]
         q_coarse = self._operator.q_values(x, w, coarse, self._value_fn, floor)[0]
-        best = np.argmin(q_coarse, axis=1)[:, None]
-        left = np.take_along_axis(coarse, np.maximum(best - 1, 0), 1)
-        right = np.take_along_axis(coarse, np.minimum(best + 1, coarse.shape[1] - 1), 1)
+        rows = np.arange(x.shape[0])
+        best = np.argmin(q_coarse, axis=1)
+        left = coarse[rows, np.maximum(best - 1, 0)][:, None]
+        right = coarse[rows, np.minimum(best + 1, coarse.shape[1] - 1)][:, None]
         fine = left + (right - left) * self._fine[None, :]
         q_fine = self._operator.q_values(x, w, fine, self._value_fn, floor)[0]
         taus = np.concatenate([coarse, fine], axis=1)
         qs = np.concatenate([q_coarse, q_fine], axis=1)
-        pick = np.argmin(qs, axis=1)[:, None]
-        return np.take_along_axis(taus, pick, 1)[:, 0], np.take_along_axis(qs, pick, 1)[:, 0], upper
+        pick = np.argmin(qs, axis=1)
+        return taus[rows, pick], qs[rows, pick], upper
 
     def decide(self, estimate, w_hat) -> Decision:
         x, w, u = _inputs(self._problem, estimate, w_hat)

@@ -83,6 +83,7 @@ bound must lie below it (tests).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -339,24 +340,33 @@ class _NodeTable:
     w_axis: np.ndarray
     values: np.ndarray
 
-    def lookup(self, w_hat) -> np.ndarray:
-        w_hat = as_batch(w_hat, 2, "w_hat")
+    @functools.cached_property
+    def _cell_minimum(self) -> np.ndarray:
+        """(V-1, W-1) minimum of tau_max over the 4 corners of every grid cell."""
+        values = self.values
+        return np.minimum(np.minimum(values[:-1, :-1], values[1:, :-1]), np.minimum(values[:-1, 1:], values[1:, 1:]))
+
+    @functools.cached_property
+    def _accepted_box(self) -> tuple[np.ndarray, np.ndarray]:
         low = np.array([self.v_axis[0], self.w_axis[0]])
         high = np.array([self.v_axis[-1], self.w_axis[-1]])
-        outside = ((w_hat < low - GRID_TOLERANCE) | (w_hat > high + GRID_TOLERANCE)).any(axis=1)
+        return low - GRID_TOLERANCE, high + GRID_TOLERANCE
+
+    def lookup(self, w_hat) -> np.ndarray:
+        w_hat = as_batch(w_hat, 2, "w_hat")
+        low, high = self._accepted_box
+        outside = ((w_hat < low) | (w_hat > high)).any(axis=1)
         if outside.any():
             row = int(np.flatnonzero(outside)[0])
             raise InvalidInputError(
                 f"w_hat row {row} = {w_hat[row].tolist()} lies outside the tau_max grid "
-                f"v_r in [{low[0]}, {high[0]}], w_r in [{low[1]}, {high[1]}]: no certified bound there"
+                f"v_r in [{self.v_axis[0]}, {self.v_axis[-1]}], w_r in [{self.w_axis[0]}, {self.w_axis[-1]}]: "
+                "no certified bound there"
             )
-        i_v = np.clip(np.searchsorted(self.v_axis, w_hat[:, 0], side="right") - 1, 0, self.v_axis.size - 2)
-        i_w = np.clip(np.searchsorted(self.w_axis, w_hat[:, 1], side="right") - 1, 0, self.w_axis.size - 2)
-        values = self.values
-        return np.minimum(
-            np.minimum(values[i_v, i_w], values[i_v + 1, i_w]),
-            np.minimum(values[i_v, i_w + 1], values[i_v + 1, i_w + 1]),
-        )
+        # Integer min/max instead of np.clip: several microseconds less on one row.
+        i_v = np.minimum(np.maximum(np.searchsorted(self.v_axis, w_hat[:, 0], side="right") - 1, 0), self.v_axis.size - 2)
+        i_w = np.minimum(np.maximum(np.searchsorted(self.w_axis, w_hat[:, 1], side="right") - 1, 0), self.w_axis.size - 2)
+        return self._cell_minimum[i_v, i_w]
 
 
 # --------------------------------------------------------------------------------------------
