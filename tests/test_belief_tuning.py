@@ -58,3 +58,16 @@ def test_cli_finetune_quick_writes_a_second_artifact_with_its_card(tmp_path):
     belief = json.loads((tmp_path / "value_net_belief.json").read_text())
     assert belief["episodes"] == 3 and belief["base_model"]["file"] == "value_net.pt"
     assert belief["tau_max"] == card["tau_max"] and len(belief["base_model"]["sha256"]) == 64
+
+
+def test_shipped_belief_network_was_tuned_from_the_shipped_value_network():
+    """A retrained models/value_net.pt must be followed by `selftrig finetune`, or the pair is stale."""
+    import hashlib
+
+    from selftrig_ros.core.paths import default_models_dir
+
+    models = default_models_dir()
+    belief = json.loads((models / "value_net_belief.json").read_text())
+    base = json.loads((models / "value_net.json").read_text())
+    assert belief["base_model"]["sha256"] == hashlib.sha256((models / "value_net.pt").read_bytes()).hexdigest()
+    assert belief["base_model"]["steps"] == base["steps"]

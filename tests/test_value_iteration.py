@@ -4,6 +4,7 @@ import dataclasses
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,3 +100,21 @@ def test_a_network_trained_for_another_tau_max_is_refused(tmp_path):
     decided = run_cli("decide", "1", "-1", "0.3", "--ref", "1", "1", "--model", str(tmp_path / "value_net.pt"),
                       "--tau-max", "constant:0.4")
     assert decided.returncode == 2 and "Traceback" not in decided.stderr
+
+
+def test_shipped_network_meets_the_stopping_rule_and_is_close_to_the_grid_optimum():
+    """The rule alone can hold before V has converged (a fast step decay did, 20% off; see
+    TrainingConfig.step_decay), so the shipped network is also held against the committed grid
+    reference optimum on the (1, 1) segment (`selftrig optimum`, docs/results/optimum.json)."""
+    from selftrig_ros.core.paths import default_models_dir
+    from selftrig_ros.core.taumax import make_tau_max
+
+    reference = json.loads((Path(__file__).parents[1] / "docs" / "results" / "optimum.json").read_text())
+    tau_max = make_tau_max("lmi", PROBLEM)
+    value, card = load_value_function(default_models_dir() / "value_net.pt", problem=PROBLEM, tau_max=tau_max)
+    assert card["converged"] and card["steps"] <= card["training"]["max_steps"]
+    states = np.array(reference["states"])
+    features = np.column_stack([states, np.tile(reference["segment"], (states.shape[0], 1))])
+    optimum = np.array(reference["optimum"]["value"])
+    gap = np.abs(value.predict(features) - optimum) / optimum
+    assert gap.max() < 0.05, f"shipped value {100 * gap.max():.1f}% away from the grid optimum"

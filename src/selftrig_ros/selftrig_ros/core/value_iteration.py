@@ -52,12 +52,14 @@ class TrainingConfig:
     """Share of each batch drawn near the origin."""
     near_half_width: float = 5.0
     """Half width [m] of the near-origin box for x1, x2."""
-    step_decay: float = 50.0
+    step_decay: float = 150.0
     """Step-size schedule lr_i = lr / (1 + i / step_decay) (Robbins-Monro): the online fits
     average out the sampling noise instead of chasing each batch, so the stopping rule can hold.
-    Adam's step near a noisy optimum scales with lr, not with the batch, so this schedule alone
-    sets the floor of the sup-norm change: with 300 it was still ~1-3 after 3000 steps; with 50
-    (seed 0) the rule holds at step 942 with a smaller Bellman residual than that 3000-step net."""
+    Adam's step near a noisy fixed point scales with lr, not with the batch, so this schedule
+    sets the floor of the sup-norm change, and a fast decay can satisfy the rule before V has
+    converged: measured with seed 0, 300 still changes V by ~1-3 after 3000 steps; 50 stops at
+    step 942 with V 20% above the grid optimum on the (1, 1) segment; 150 stops at step 2307,
+    3.1% below it (the 3000-step network with 300: 2.9% below)."""
     properties_every: int = 50
     """Measure the Desired Properties (i)-(iii) every this many steps."""
     checkpoint_every: int = 100
