@@ -226,6 +226,49 @@ def test_seeded_runs_are_bit_identical(resampler):
     assert not np.array_equal(first.estimates[-1].mean, other.estimates[-1].mean)
 
 
+def _filters_in_lockstep(seed=9, n=300):
+    settings = FilterSettings(n_particles=n, resample_threshold=0.9)  # resamples often: exercises the rng
+    return [ParticleFilter(problem=PROBLEM, settings=settings, rng=np.random.default_rng(seed)) for _ in range(2)]
+
+
+def _assert_same_filter(a, b):
+    np.testing.assert_array_equal(a.particles, b.particles)
+    np.testing.assert_array_equal(a.weights, b.weights)
+    assert a._rng.bit_generator.state == b._rng.bit_generator.state
+
+
+def test_prepared_prediction_gives_bit_identical_steps():
+    plain, prepared = _filters_in_lockstep()
+    rng = np.random.default_rng(2)
+    for f in (plain, prepared):
+        f.initialise([1.0, -1.0, 0.3])
+    for _ in range(30):
+        u, w_hat, tau = rng.uniform(0.5, 1.5, 2), rng.uniform(0.5, 1.5, 2), float(rng.uniform(0.05, 0.8))
+        y = rng.uniform(-0.2, 0.2, 3) + plain.estimate().mean
+        prepared.prepare_predict(u, w_hat, tau)
+        np.testing.assert_array_equal(plain.step(u, w_hat, tau, y).mean, prepared.step(u, w_hat, tau, y).mean)
+    _assert_same_filter(plain, prepared)
+    assert prepared.prepared_used == 30 and prepared.prepared_discarded == 0
+
+
+def test_prepared_prediction_for_another_interval_is_discarded_without_a_trace():
+    plain, prepared = _filters_in_lockstep()
+    for f in (plain, prepared):
+        f.initialise([0.5, 0.5, -0.2])
+    u, w_hat = np.array([1.0, 0.8]), np.array([1.0, 1.0])
+    prepared.prepare_predict(u, w_hat, 0.4)
+    plain.step(u, w_hat, 0.35, [0.4, 0.5, -0.1])
+    prepared.step(u, w_hat, 0.35, [0.4, 0.5, -0.1])  # the fallback came earlier than scheduled
+    _assert_same_filter(plain, prepared)
+    prepared.prepare_predict(u, w_hat, 0.4)
+    prepared.update([0.4, 0.5, -0.1])  # the cloud changed: the preparation is stale
+    plain.update([0.4, 0.5, -0.1])
+    for f in (plain, prepared):
+        f.predict(u, w_hat, 0.4)
+    _assert_same_filter(plain, prepared)
+    assert prepared.prepared_used == 0 and prepared.prepared_discarded == 2
+
+
 def test_filter_does_not_touch_the_global_numpy_rng():
     np.random.seed(123)
     expected = np.random.random()

@@ -213,6 +213,21 @@ class Estimate:
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True, eq=False)
+class _PreparedPrediction:
+    """A cloud predicted over (u, w_hat, tau) ahead of time, with the random state after it."""
+
+    u: np.ndarray
+    w_hat: np.ndarray
+    tau: float
+    particles: np.ndarray
+    log_weights: np.ndarray
+    rng_state: dict
+
+    def matches(self, u: np.ndarray, w_hat: np.ndarray, tau: float) -> bool:
+        return bool(np.array_equal(self.u, u) and np.array_equal(self.w_hat, w_hat) and self.tau == float(tau))
+
+
 class ParticleFilter:
     """Bootstrap particle filter over the tracking error fed by intermittent measurements.
 
@@ -240,6 +255,11 @@ class ParticleFilter:
         self._roughening_scale = settings.roughening * self._n ** (-1.0 / STATE_DIM)
         self._particles: np.ndarray | None = None
         self._log_weights = np.full(self._n, -math.log(self._n))
+        self._prepared: _PreparedPrediction | None = None
+        self.prepared_used = 0
+        """Predictions taken from :meth:`prepare_predict` instead of being computed in :meth:`predict`."""
+        self.prepared_discarded = 0
+        """Prepared predictions dropped because the interval or the cloud changed."""
 
     # ---------------------------------------------------------------- public interface
 
@@ -280,6 +300,39 @@ class ParticleFilter:
         w_hat_vec = self._as_vector(w_hat, 2, "w_hat")
         tau_vec = as_intervals(tau, 1)
         self._require_particles()
+        prepared, self._prepared = self._prepared, None
+        if prepared is not None:
+            if prepared.matches(u_vec, w_hat_vec, tau_vec[0]):
+                self._particles, self._log_weights = prepared.particles, prepared.log_weights
+                self._rng.bit_generator.state = prepared.rng_state
+                self.prepared_used += 1
+                return
+            self.prepared_discarded += 1
+        self._propagate(u_vec, w_hat_vec, tau_vec)
+
+    def prepare_predict(self, u, w_hat, tau) -> None:
+        """Compute :meth:`predict` for an interval known in advance, without applying it.
+
+        The controller schedules the next transmission before it happens, so a node can move
+        the prediction off the measurement -> estimate path: the next :meth:`predict` (or
+        :meth:`step`) with the same u, w_hat and tau adopts the prepared cloud; any other
+        interval, or any change of the cloud in between, discards it. Either way the cloud and
+        the random stream end up exactly as without preparing.
+        """
+        u_vec = self._as_vector(u, 2, "u")
+        w_hat_vec = self._as_vector(w_hat, 2, "w_hat")
+        tau_vec = as_intervals(tau, 1)
+        self._require_particles()
+        before = (self._particles, self._log_weights, self._rng.bit_generator.state)
+        self._propagate(u_vec, w_hat_vec, tau_vec)
+        prepared = _PreparedPrediction(u=u_vec, w_hat=w_hat_vec, tau=float(tau_vec[0]), particles=self._particles,
+                                       log_weights=self._log_weights, rng_state=self._rng.bit_generator.state)
+        self._particles, self._log_weights, self._rng.bit_generator.state = before
+        if self._prepared is not None:
+            self.prepared_discarded += 1
+        self._prepared = prepared
+
+    def _propagate(self, u_vec: np.ndarray, w_hat_vec: np.ndarray, tau_vec: np.ndarray) -> None:
         if self._ess() < self._settings.resample_threshold * self._n:
             self.resample()
         e_w = self._rng.uniform(-self._e_w_half, self._e_w_half, size=(self._n, 2))
@@ -298,6 +351,7 @@ class ParticleFilter:
         """
         y_hat = self._as_vector(measurement, 3, "measurement")
         particles = self._require_particles()
+        self._discard_prepared()
         log_likelihood = self._log_likelihood(particles, y_hat)
         if log_likelihood.max() < self._settings.reinit_log_likelihood:
             self._reset_to(y_hat)
@@ -329,6 +383,7 @@ class ParticleFilter:
         :meth:`predict` calls this when the ESS is low; calling it directly forces a resample.
         """
         particles = self._require_particles()
+        self._discard_prepared()
         indexes = self._resample(np.exp(self._log_weights), self._rng)
         resampled = particles[indexes]
         if self._roughening_scale > 0.0:
@@ -358,7 +413,13 @@ class ParticleFilter:
             vector[2] = wrap_angle(vector[2])
         return vector
 
+    def _discard_prepared(self) -> None:
+        if self._prepared is not None:
+            self._prepared = None
+            self.prepared_discarded += 1
+
     def _reset_to(self, y_hat: np.ndarray) -> None:
+        self._discard_prepared()
         offsets = self._rng.uniform(-self._nu_half, self._nu_half, size=(self._n, STATE_DIM))
         particles = y_hat + offsets
         particles[:, 2] = wrap_angle(particles[:, 2])

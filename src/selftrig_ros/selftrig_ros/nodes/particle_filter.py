@@ -7,7 +7,10 @@ cmd_vel (the input held since the previous transmission).
 At transmission t_i the filter predicts over tau = t_i - t_{i-1} with the command that answered
 t_{i-1} and the w_hat_p received at t_{i-1} (what the controller assumed over that interval),
 then updates with y_hat (predict-only for a lost transmission); the first transmission
-initialises the cloud. When the command for t_{i-1} has not arrived, the filter waits up to
+initialises the cloud. The prediction is prepared as soon as the controller's schedule
+(selftrig/next_transmission) and command for t_{i-1} are in, so a transmission that comes as
+scheduled costs only the update on the measurement -> estimate path (/diagnostics
+``status/prepared_predictions`` counts used and discarded ones; the numbers are the same either way). When the command for t_{i-1} has not arrived, the filter waits up to
 ``command_wait`` wall seconds, then uses the latest command it has (counted as
 ``missing_commands``). Output after every transmission: selftrig/estimate (PoseWithCovarianceStamped,
 frame base_link, stamp t_i: position.x = x1, position.y = x2, orientation = yaw x3; covariance
@@ -34,6 +37,7 @@ from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, C
                                        yaw_to_quaternion)
 
 LOST_TOPIC = "selftrig/transmission_lost"
+SCHEDULE_TOPIC = "selftrig/next_transmission"
 PARTICLES_TOPIC = "selftrig/particles"
 _COV_INDEX = (0, 1, 5)  # x1, x2, x3 -> x, y, yaw of the 6x6 (x, y, z, roll, pitch, yaw) matrix
 
@@ -85,6 +89,7 @@ class ParticleFilterNode(ConfiguredNode):
                                  topic_qos("selftrig/reference_measurement"))
         self.create_subscription(Header, LOST_TOPIC, self._on_lost, topic_qos(LOST_TOPIC))
         self.create_subscription(TwistStamped, "cmd_vel", self._on_cmd, topic_qos("cmd_vel"))
+        self.create_subscription(Header, SCHEDULE_TOPIC, self._on_schedule, topic_qos(SCHEDULE_TOPIC))
         self.create_timer(0.02, self._process, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def check_parameters(self, config: FilterParams) -> None:
@@ -101,6 +106,8 @@ class ParticleFilterNode(ConfiguredNode):
         self._w_hat_prev: np.ndarray | None = None
         self._command = (-1, np.zeros(2))
         self._ready_since: float | None = None
+        self._schedule_ns = -1
+        self._prepared_for = -1
 
     # ------------------------------------------------------------------ subscriptions
 
@@ -129,6 +136,26 @@ class ParticleFilterNode(ConfiguredNode):
         if stamp is not None and stamp >= self._command[0]:
             self._command = (stamp, np.array([msg.twist.linear.x, msg.twist.angular.z]))
             self._process()
+            self._prepare_next()
+
+    def _on_schedule(self, msg: Header) -> None:
+        stamp = self._gate.accept(SCHEDULE_TOPIC, msg, (), None, allow_future=True)
+        if stamp is not None:
+            self._schedule_ns = stamp
+            self._prepare_next()
+
+    def _prepare_next(self) -> None:
+        """Predict over the scheduled interval before its measurement arrives (off the latency path).
+
+        Needs the schedule and the command that answered the last transmission; the core filter
+        adopts the prediction only if the next transmission comes exactly as scheduled.
+        """
+        last = self._last_stamp
+        if (not self._initialised or self._pending or last is None or self._schedule_ns <= last
+                or self._command[0] != last or self._w_hat_prev is None or self._prepared_for == self._schedule_ns):
+            return
+        self._prepared_for = self._schedule_ns
+        self._filter.prepare_predict(self._command[1], self._w_hat_prev, (self._schedule_ns - last) / NS_PER_S)
 
     def _is_new(self, stamp: int, topic: str) -> bool:
         if self._last_stamp is not None and stamp <= self._last_stamp:
@@ -182,8 +209,10 @@ class ParticleFilterNode(ConfiguredNode):
             self.diagnostics.count("reinitialisations")
         self._last_stamp = stamp
         self.diagnostics.latency("filter_step_wall", time.perf_counter() - started)
-        self.diagnostics.set_status("ess", f"{estimate.ess:.1f}")
         self._publish(stamp, estimate)
+        self.diagnostics.set_status("ess", f"{estimate.ess:.1f}")
+        self.diagnostics.set_status("prepared_predictions", f"used {self._filter.prepared_used}, "
+                                    f"discarded {self._filter.prepared_discarded}")
 
     def _publish(self, stamp_ns: int, estimate) -> None:
         header = Header(stamp=to_stamp(stamp_ns), frame_id=ROBOT_FRAME)
