@@ -41,6 +41,7 @@ BENCHMARKS = {
     "simulation": ("bench_simulation", ["--episodes", "20"], ["--episodes", "1"]),
     "graph": ("bench_graph", [], ["--rates", "20", "--duration", "3", "--latency-duration", "6",
                                            "--latency-rates", "20"]),
+    "transport": ("bench_transport", ["--round-trips", "500"], ["--round-trips", "30"]),
     "recorder": ("bench_recorder", ["--duration", "60", "--rates", "2000", "--domain-id", "90"],
                  ["--duration", "1", "--rates", "2000", "--domain-id", "90"]),
 }
@@ -151,6 +152,10 @@ def summary_rows(results: dict) -> list[tuple[str, str, str, str]]:
                          f"{lat['real_time_factor']:g}x lockstep)", f"{_fmt(lat['p50_ms'])} / {_fmt(lat['p99_ms'])} ms",
                          f"p99 <= {lat['target_p99_ms']:g} ms" if index == 0 else "(stress run)",
                          _met(lat["meets_target"]) if index == 0 else ""))
+    r = results.get("transport")
+    if r and "error" not in r:
+        rows.append((f"rclpy round trip between two processes (the floor: 2 hops), p50 / p99 ({r['round_trips']} trips)",
+                     f"{_fmt(r['round_trip_p50_ms'])} / {_fmt(r['round_trip_p99_ms'])} ms", "", ""))
     r = results.get("recorder")
     if r and "error" not in r:
         for run in r["runs"]:
