@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import signal
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
@@ -429,21 +430,32 @@ def limit_torch_threads() -> None:
 SPIN_PERIOD = 0.1
 """Longest wall time [s] between two checks for a pending SIGINT/SIGTERM."""
 
+_STOP = threading.Event()
 
-def _raise_interrupt(signum, _frame) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
+
+def _request_stop(_signum, _frame) -> None:
+    _STOP.set()
+
+
+def stop_requested() -> bool:
+    """True once SIGINT or SIGTERM arrived (after :func:`install_stop_signals`)."""
+    return _STOP.is_set()
 
 
 def install_stop_signals() -> None:
-    """SIGINT and SIGTERM raise KeyboardInterrupt in the main thread.
+    """SIGINT and SIGTERM set a flag that the spin loops check between bounded spins.
 
     rclpy's own C-level handlers shut the context down from inside the signal; here a signal
     that arrived while the node was starting or spinning left the process hanging in about 1 of
-    10 trials (SIGINT and SIGTERM both ignored from then on). Plain Python handlers with a
-    bounded spin (:data:`SPIN_PERIOD`) end the node within 0.1 s, every time.
+    10 trials (SIGINT and SIGTERM both ignored from then on). Raising KeyboardInterrupt from a
+    Python handler instead ends the node at once, but at any bytecode: in the recorder's write
+    callback it cut an MCAP record in half and left a bag that no reader can open (seen once in
+    a few hundred test runs). A flag checked every :data:`SPIN_PERIOD` ends the node within
+    0.1 s, between callbacks.
     """
-    signal.signal(signal.SIGINT, _raise_interrupt)
-    signal.signal(signal.SIGTERM, _raise_interrupt)
+    _STOP.clear()
+    signal.signal(signal.SIGINT, _request_stop)
+    signal.signal(signal.SIGTERM, _request_stop)
 
 
 def init_without_signal_handlers(args: list[str] | None) -> None:
@@ -454,8 +466,8 @@ def init_without_signal_handlers(args: list[str] | None) -> None:
 def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """The ros2/demos (demo_nodes_py, Jazzy) main skeleton; returns the process exit code.
 
-    SIGINT and SIGTERM raise KeyboardInterrupt (:func:`install_stop_signals`): a clean exit with
-    code 0. :class:`RunComplete` raised from a callback also ends the node with 0. Invalid
+    SIGINT and SIGTERM end the spin loop between callbacks (:func:`install_stop_signals`): a
+    clean exit with code 0. :class:`RunComplete` raised from a callback also ends the node with 0. Invalid
     parameters (:class:`ParameterError`) or other start-up errors (model files, ...) are logged
     and give exit code 1.
     """
@@ -466,9 +478,9 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) ->
         node = node_factory()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and not stop_requested():
             executor.spin_once(timeout_sec=SPIN_PERIOD)
-    except (KeyboardInterrupt, ExternalShutdownException, RunComplete):
+    except (ExternalShutdownException, RunComplete):
         pass
     except (SelftrigError, ValueError, OSError) as exc:
         rclpy.logging.get_logger("selftrig").error(f"{type(exc).__name__}: {exc}")

@@ -34,7 +34,7 @@ from rclpy.parameter import Parameter
 
 from selftrig_ros.bagio import BagWriter, is_storable_type
 from selftrig_ros.core.errors import ConfigError, SelftrigError
-from selftrig_ros.nodes.common import init_without_signal_handlers, topic_qos
+from selftrig_ros.nodes.common import init_without_signal_handlers, stop_requested, topic_qos
 from selftrig_ros.topics import TOPICS, message_class, topic_spec, type_name_to_class_path
 
 NODE_NAME = "recorder"
@@ -196,8 +196,8 @@ def run(args: list[str] | None = None, *, parameter_overrides: Sequence[Paramete
 
     Shared by the ``recorder`` executable and ``selftrig record``.
     """
-    # SIGINT and SIGTERM raise KeyboardInterrupt between bounded spins; the bag is closed in
-    # ``finally`` (see nodes.common.install_stop_signals for why not rclpy's handlers).
+    # SIGINT and SIGTERM end the loop between bounded spins, never inside a write; the bag is
+    # closed in ``finally`` (see nodes.common.install_stop_signals).
     init_without_signal_handlers(args)
     node: RecorderNode | None = None
     deadline = math.inf if duration_s is None else time.monotonic() + duration_s
@@ -205,9 +205,9 @@ def run(args: list[str] | None = None, *, parameter_overrides: Sequence[Paramete
         node = RecorderNode(parameter_overrides=parameter_overrides)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and time.monotonic() < deadline:
+        while rclpy.ok() and time.monotonic() < deadline and not stop_requested():
             executor.spin_once(timeout_sec=min(0.2, max(0.0, deadline - time.monotonic())))
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
     except (SelftrigError, ValueError) as exc:
         print(f"{NODE_NAME}: rejected: {exc}", file=sys.stderr)
