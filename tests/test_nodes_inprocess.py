@@ -7,6 +7,7 @@ the missing parts of the graph (controller, reference, clock).
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -297,6 +298,56 @@ def test_particle_filter_rejects_malformed_measurements_and_filters_valid_ones(c
         assert abs(est.pose.pose.position.x - 0.1) <= 0.15 and abs(est.pose.pose.position.y + 0.2) <= 0.15
         covariance = np.asarray(est.pose.covariance).reshape(6, 6)
         assert covariance[0, 0] > 0 and covariance[5, 5] > 0 and covariance[2, 2] == 0
+    finally:
+        executor.shutdown()
+        pf.destroy_node()
+        probe.destroy_node()
+
+
+def test_particle_filter_waits_for_a_missing_command_then_uses_prepared_predictions(ctx):
+    """The command wait is a one-shot timer; a scheduled interval is predicted before its measurement."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from selftrig_ros.nodes.particle_filter import ParticleFilterNode
+
+    pf = ParticleFilterNode(context=ctx, parameter_overrides=[Parameter("n_particles", value=200),
+                                                              Parameter("command_wait", value=0.3)])
+    probe = Node("pf_probe", context=ctx)
+    arrivals = []
+    probe.create_subscription(PoseWithCovarianceStamped, "selftrig/estimate",
+                              lambda msg: arrivals.append((stamp_ns(msg.header.stamp), time.monotonic())), 10)
+    meas_pub = probe.create_publisher(Vector3Stamped, "selftrig/measurement", 10)
+    ref_pub = probe.create_publisher(TwistStamped, "selftrig/reference_measurement", 10)
+    cmd_pub = probe.create_publisher(TwistStamped, "cmd_vel", 10)
+    schedule_pub = probe.create_publisher(Header, "selftrig/next_transmission", topic_qos("selftrig/next_transmission"))
+    clock = probe.create_publisher(ClockMsg, "/clock", 10)
+    executor = _executor(ctx, pf, probe)
+
+    def transmit(t_ns):
+        clock.publish(ClockMsg(clock=to_stamp(t_ns)))
+        msg = Vector3Stamped()
+        msg.header.stamp, msg.header.frame_id = to_stamp(t_ns), ROBOT_FRAME
+        msg.vector.x, msg.vector.y = 0.1, -0.2
+        meas_pub.publish(msg)
+        ref_pub.publish(_twist(t_ns, REFERENCE_FRAME, 1.0, 1.0))
+        return time.monotonic()
+
+    try:
+        wait_for(lambda: schedule_pub.get_subscription_count() and cmd_pub.get_subscription_count()
+                 and meas_pub.get_subscription_count(), 10.0, step=_spin(executor), what="discovery")
+        transmit(0)
+        wait_for(lambda: len(arrivals) == 1, 10.0, step=_spin(executor), what="the first estimate")
+        sent = transmit(500_000_000)  # no command answered t = 0
+        wait_for(lambda: len(arrivals) == 2, 10.0, step=_spin(executor), what="the estimate after the wait")
+        assert arrivals[1][0] == 500_000_000 and arrivals[1][1] - sent >= 0.3
+        assert pf.diagnostics.counters["missing_commands"] == 1
+        cmd_pub.publish(_twist(500_000_000, ROBOT_FRAME, 1.2, 0.9))
+        schedule_pub.publish(Header(stamp=to_stamp(900_000_000)))
+        wait_for(lambda: pf._prepared_for == 900_000_000, 10.0, step=_spin(executor), what="the prepared prediction")
+        transmit(900_000_000)
+        wait_for(lambda: len(arrivals) == 3, 10.0, step=_spin(executor), what="the scheduled estimate")
+        assert pf.diagnostics.status["prepared_predictions"] == "used 1, discarded 0"
+        assert pf.diagnostics.counters["missing_commands"] == 1
     finally:
         executor.shutdown()
         pf.destroy_node()

@@ -90,7 +90,7 @@ class ParticleFilterNode(ConfiguredNode):
         self.create_subscription(Header, LOST_TOPIC, self._on_lost, topic_qos(LOST_TOPIC))
         self.create_subscription(TwistStamped, "cmd_vel", self._on_cmd, topic_qos("cmd_vel"))
         self.create_subscription(Header, SCHEDULE_TOPIC, self._on_schedule, topic_qos(SCHEDULE_TOPIC))
-        self.create_timer(0.02, self._process, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._retry_timer = None
 
     def check_parameters(self, config: FilterParams) -> None:
         try:
@@ -178,12 +178,25 @@ class ParticleFilterNode(ConfiguredNode):
             if self._initialised and self._command[0] < self._last_stamp:
                 now = time.monotonic()
                 self._ready_since = self._ready_since or now
-                if now - self._ready_since < self.config.command_wait:
+                remaining = self.config.command_wait - (now - self._ready_since)
+                if remaining > 0:
+                    self._retry_in(remaining)
                     return
                 self.diagnostics.count("missing_commands")
             self._ready_since = None
             del self._pending[stamp]
             self._filter_step(stamp, entry)
+
+    def _retry_in(self, seconds: float) -> None:
+        """Run :meth:`_process` again when the command wait expires (a one-shot timer: a periodic
+        one would wake the node 50 times a second and delay measurements that arrive meanwhile)."""
+        if self._retry_timer is None:
+            self._retry_timer = self.create_timer(seconds, self._retry, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _retry(self) -> None:
+        self.destroy_timer(self._retry_timer)
+        self._retry_timer = None
+        self._process()
 
     @staticmethod
     def _complete(entry: dict) -> bool:
