@@ -33,7 +33,7 @@ sys.path.insert(0, str(HERE))
 # name -> (module, full arguments, --quick arguments); the order is the run order.
 BENCHMARKS = {
     "bellman": ("bench_bellman", ["--states", "20000", "--naive-states", "20"], ["--states", "200", "--naive-states", "2"]),
-    "decision": ("bench_decision", ["--decisions", "5000"], ["--decisions", "200"]),
+    "decision": ("bench_decision", ["--decisions", "5000", "--profile"], ["--decisions", "200"]),
     "training": (None, [], []),
     "filter": ("bench_filter", ["--steps", "5000"], ["--steps", "2000", "--particles", "100"]),
     "taumax": ("bench_taumax", [], ["--batch", "1000"]),
@@ -81,13 +81,17 @@ def run_benchmark(name: str, quick: bool, build_dir: Path) -> dict:
     module_name, full, smoke = BENCHMARKS[name]
     if module_name is None:
         return training_from_card()
-    import importlib
-
-    module = importlib.import_module(module_name)
     out = build_dir / f"{name}.json"
+    out.unlink(missing_ok=True)
     argv = list(smoke if quick else full)
     argv += [str(out)] if module_name in OUT_OPTION else ["--out", str(out)]
-    return module.main(argv)
+    # A fresh interpreter per benchmark: the environment it documents (one OpenBLAS thread for
+    # the decision, as in the nodes) only takes effect before numpy loads, and no benchmark
+    # inherits another's threads, caches or garbage.
+    completed = subprocess.run([sys.executable, str(HERE / f"{module_name}.py"), *argv], cwd=REPO, check=False)
+    if completed.returncode != 0:
+        raise RuntimeError(f"{module_name}.py exited with code {completed.returncode}")
+    return json.loads(out.read_text())
 
 
 def _fmt(value, digits: int = 3) -> str:
