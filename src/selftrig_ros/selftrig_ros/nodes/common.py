@@ -448,10 +448,10 @@ def install_stop_signals() -> None:
     rclpy's own C-level handlers shut the context down from inside the signal; here a signal
     that arrived while the node was starting or spinning left the process hanging in about 1 of
     10 trials (SIGINT and SIGTERM both ignored from then on). Raising KeyboardInterrupt from a
-    Python handler instead ends the node at once, but at any bytecode: in the recorder's write
-    callback it cut an MCAP record in half and left a bag that no reader can open (seen once in
-    a few hundred test runs). A flag checked every :data:`SPIN_PERIOD` ends the node within
-    0.1 s, between callbacks.
+    Python handler instead ends the node at once, but at any bytecode, including inside the
+    recorder's write callback, where it can cut an MCAP record in half (test_recorder once read
+    back a truncated bag after a clean exit 0). A flag checked every :data:`SPIN_PERIOD` ends
+    the node within 0.1 s, between callbacks.
     """
     _STOP.clear()
     signal.signal(signal.SIGINT, _request_stop)
