@@ -57,7 +57,7 @@ class Probe(Node):
             self.true_errors.append(np.array([msg.vector.x, msg.vector.y, msg.vector.z]))
 
 
-def _run_graph(tmp_path, controller: dict, plant: dict | None = None):
+def _run_graph(tmp_path, controller: dict, plant: dict | None = None, realtime_priority: int = 0):
     for name in ("plant_sim", "reference_generator", "particle_filter", "trigger_controller"):
         executable(name)
     overrides = {"plant_sim": {"duration": DURATION, "real_time_factor": 20.0, "wait_for_node": "graph_probe",
@@ -68,7 +68,8 @@ def _run_graph(tmp_path, controller: dict, plant: dict | None = None):
         probe = Probe(ctx)
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(probe)
-        graph = Graph(domain_id=domain_id, log_dir=tmp_path / "logs", overrides=overrides)
+        graph = Graph(domain_id=domain_id, log_dir=tmp_path / "logs", overrides=overrides,
+                      realtime_priority=realtime_priority)
         go_signal = None
         try:
             graph.start()
@@ -149,6 +150,30 @@ def test_graph_adp_policy(tmp_path):
     # most at the switch to (2, 2) at 8.8 s (0.8 m here; the simulator's max |x| is 1.60 +- 0.08 over
     # 200 runs), and settles later than with mati.
     _check_run(result, probe, logs, max_error=1.2, settled_after=10.5)
+
+
+def test_realtime_priority_prefixes_only_the_path_nodes_and_is_range_checked(tmp_path):
+    from selftrig_ros.launcher import LaunchError, REALTIME_NODES
+
+    graph = Graph(domain_id=DOMAIN_ID, log_dir=tmp_path, realtime_priority=30)
+    for name in ("reference_generator", "plant_sim", "particle_filter", "trigger_controller"):
+        command = graph.command(name)
+        assert (command[:3] == ["chrt", "--fifo", "30"]) == (name in REALTIME_NODES), command
+    assert Graph(domain_id=DOMAIN_ID, log_dir=tmp_path).command("particle_filter")[0] != "chrt"
+    for bad in (-1, 100):
+        with pytest.raises(LaunchError, match="realtime_priority"):
+            Graph(domain_id=DOMAIN_ID, log_dir=tmp_path, realtime_priority=bad)
+
+
+def test_graph_with_the_path_nodes_under_sched_fifo(tmp_path):
+    from selftrig_ros.launcher import LaunchError
+
+    try:
+        Graph(domain_id=DOMAIN_ID, log_dir=tmp_path, realtime_priority=20).check_realtime()
+    except LaunchError as exc:
+        pytest.skip(str(exc))
+    result, probe, logs = _run_graph(tmp_path, {"policy": "tau_max", "tau_max": "mati"}, realtime_priority=20)
+    _check_run(result, probe, logs)
 
 
 def _node_process(name: str, tmp_path, *params: str):

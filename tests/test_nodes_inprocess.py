@@ -168,6 +168,42 @@ def test_plant_transmits_exactly_at_the_scheduled_instants(ctx):
         probe.destroy_node()
 
 
+def test_plant_sleeps_between_events_and_keeps_clock_to_its_grid(ctx, monkeypatch):
+    """At real time the tick wakes per event, not every tick_period; /clock is its grid, each instant once."""
+    running_ticks = []
+    tick = PlantSim._tick
+
+    def counted_tick(self):
+        if self._phase != "startup":
+            running_ticks.append(self.t_ns)
+        tick(self)
+
+    monkeypatch.setattr(PlantSim, "_tick", counted_tick)
+    plant = _plant(ctx, duration=0.6, real_time_factor=1.0, clock_rate=20.0, pose_rate=10.0)
+    probe = FakeController(ctx, taus=[0.137, 0.29])
+    clock_stamps = []
+    probe.create_subscription(ClockMsg, "/clock", lambda msg: clock_stamps.append(stamp_ns(msg.clock)),
+                              topic_qos("/clock", depth=1000))
+    executor = _executor(ctx, plant, probe)
+    try:
+        _start(executor, plant, probe)
+        with pytest.raises(RunComplete):
+            wait_for(lambda: False, 30.0, step=_spin(executor), what="the plant's end of run")
+        wait_for(lambda: clock_stamps and clock_stamps[-1] == 600_000_000, 5.0, step=_spin(executor),
+                 what="the last /clock")
+        running = [s for s in clock_stamps if s > 0]
+        # The grid, each instant once; none at the transmissions (reference_max_age 0: no reference wait).
+        assert running == list(range(50_000_000, 600_000_001, 50_000_000)), running
+        assert any(t % 50_000_000 for t, _scheduled in plant.transmissions)
+        # Events in 0.6 s: 13 clock instants, 4 transmissions (each ended by two answers) and the
+        # end; polling every tick_period (2 ms) would take about 300 ticks.
+        assert len(running_ticks) <= 60, f"{len(running_ticks)} ticks in 0.6 s at real time"
+    finally:
+        executor.shutdown()
+        plant.destroy_node()
+        probe.destroy_node()
+
+
 def test_watchdog_stops_the_robot_when_commands_stop(ctx):
     plant = _plant(ctx, duration=5.0, watchdog_timeout=0.2, lockstep_timeout=0.05, fallback_interval=0.5)
     probe = FakeController(ctx, taus=[0.3], answers=2)
@@ -348,6 +384,56 @@ def test_particle_filter_waits_for_a_missing_command_then_uses_prepared_predicti
         wait_for(lambda: len(arrivals) == 3, 10.0, step=_spin(executor), what="the scheduled estimate")
         assert pf.diagnostics.status["prepared_predictions"] == "used 1, discarded 0"
         assert pf.diagnostics.counters["missing_commands"] == 1
+    finally:
+        executor.shutdown()
+        pf.destroy_node()
+        probe.destroy_node()
+
+
+def test_particle_filter_estimates_without_waiting_for_the_reference_measurement(ctx):
+    """w_hat_p of t_i is for the next interval: the estimate of t_i does not wait for it."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from selftrig_ros.nodes.particle_filter import ParticleFilterNode
+
+    pf = ParticleFilterNode(context=ctx, parameter_overrides=[Parameter("n_particles", value=200),
+                                                              Parameter("command_wait", value=0.3)])
+    probe = Node("pf_probe", context=ctx)
+    arrivals = []
+    probe.create_subscription(PoseWithCovarianceStamped, "selftrig/estimate",
+                              lambda msg: arrivals.append((stamp_ns(msg.header.stamp), time.monotonic())), 10)
+    meas_pub = probe.create_publisher(Vector3Stamped, "selftrig/measurement", 10)
+    ref_pub = probe.create_publisher(TwistStamped, "selftrig/reference_measurement", 10)
+    cmd_pub = probe.create_publisher(TwistStamped, "cmd_vel", 10)
+    clock = probe.create_publisher(ClockMsg, "/clock", 10)
+    executor = _executor(ctx, pf, probe)
+
+    def measure(t_ns):
+        clock.publish(ClockMsg(clock=to_stamp(t_ns)))
+        msg = Vector3Stamped()
+        msg.header.stamp, msg.header.frame_id = to_stamp(t_ns), ROBOT_FRAME
+        msg.vector.x, msg.vector.y = 0.1, -0.2
+        meas_pub.publish(msg)
+        return time.monotonic()
+
+    try:
+        wait_for(lambda: cmd_pub.get_subscription_count() and ref_pub.get_subscription_count()
+                 and meas_pub.get_subscription_count(), 10.0, step=_spin(executor), what="discovery")
+        measure(0)
+        wait_for(lambda: len(arrivals) == 1, 10.0, step=_spin(executor), what="the first estimate, before w_hat_p")
+        ref_pub.publish(_twist(0, REFERENCE_FRAME, 1.0, 1.0))
+        cmd_pub.publish(_twist(0, ROBOT_FRAME, 1.0, 0.5))
+        wait_for(lambda: pf._w_hat_prev is not None and pf._command[0] == 0, 10.0, step=_spin(executor),
+                 what="the inputs of the first interval")
+        sent = measure(500_000_000)
+        wait_for(lambda: len(arrivals) == 2, 10.0, step=_spin(executor), what="the second estimate")
+        assert arrivals[1][0] == 500_000_000 and arrivals[1][1] - sent < 0.3, "the estimate waited"
+        cmd_pub.publish(_twist(500_000_000, ROBOT_FRAME, 1.0, 0.5))
+        sent = measure(900_000_000)  # w_hat_p of t = 0.5 s never comes: wait, then use the last one
+        wait_for(lambda: len(arrivals) == 3, 10.0, step=_spin(executor), what="the third estimate")
+        assert arrivals[2][1] - sent >= 0.3
+        counters = pf.diagnostics.counters
+        assert counters["missing_references"] == 1 and "missing_commands" not in counters
     finally:
         executor.shutdown()
         pf.destroy_node()

@@ -5,6 +5,13 @@ The same executables that ``ros2 run`` / ``ros2 launch`` would start (the colcon
 The run ends when plant_sim exits (it reaches ``duration``); the other nodes then get SIGINT,
 SIGTERM after ``stop_timeout`` and SIGKILL after another ``stop_timeout``. Any node that exits
 non-zero or dies before the plant finished makes the run fail.
+
+With ``realtime_priority`` N > 0 the nodes on the measurement -> cmd_vel path
+(:data:`REALTIME_NODES`) run under ``chrt -f N`` (SCHED_FIFO, the usual real-time deployment of
+a ROS 2 control path; the same as ``ros2 run --prefix 'chrt -f N'``): they then win a core as
+soon as a message wakes them, instead of queueing behind the plant, the recorder or the
+reference generator. It needs CAP_SYS_NICE or an rtprio limit (``ulimit -r``); the launcher
+checks that before starting anything.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ from typing import Any, Mapping
 from selftrig_ros.core.errors import SelftrigError
 
 GRAPH_NODES = ("reference_generator", "plant_sim", "particle_filter", "trigger_controller")
+REALTIME_NODES = ("particle_filter", "trigger_controller")
 PACKAGE = "selftrig_ros"
 
 
@@ -109,12 +117,13 @@ class Graph:
     overrides : ``{node: {parameter: value}}`` applied with ``-p`` after the file.
     nodes : executables to start (plant_sim must be one of them).
     install : colcon install prefix.
+    realtime_priority : 0 (normal scheduling) or the SCHED_FIFO priority 1..99 of REALTIME_NODES.
     """
 
     def __init__(self, *, domain_id: int, log_dir: Path, params_file: Path | None = None,
                  overrides: Mapping[str, Mapping[str, Any]] | None = None,
                  nodes: tuple[str, ...] = GRAPH_NODES, install: Path | None = None,
-                 stop_timeout: float = 10.0) -> None:
+                 stop_timeout: float = 10.0, realtime_priority: int = 0) -> None:
         self.install = Path(install or default_install())
         self.params_file = Path(params_file or default_params_file(self.install))
         if not self.params_file.is_file():
@@ -124,6 +133,10 @@ class Graph:
             raise LaunchError(f"overrides for nodes that are not started: {', '.join(unknown)}")
         if "plant_sim" not in nodes:
             raise LaunchError("the graph needs plant_sim (it owns sim time and ends the run)")
+        if not 0 <= realtime_priority <= 99:
+            raise LaunchError(f"realtime_priority must be 0 (off) or a SCHED_FIFO priority 1..99, "
+                              f"got {realtime_priority!r}")
+        self.realtime_priority = int(realtime_priority)
         self.domain_id = domain_id
         self.log_dir = Path(log_dir)
         self.overrides = {name: dict(values) for name, values in (overrides or {}).items()}
@@ -140,11 +153,28 @@ class Graph:
 
     def command(self, name: str) -> list[str]:
         command = [str(self.executable(name)), "--ros-args", "--params-file", str(self.params_file)]
+        if self.realtime_priority and name in REALTIME_NODES:
+            command = ["chrt", "--fifo", str(self.realtime_priority)] + command
         for key, value in self.overrides.get(name, {}).items():
             command += ["-p", f"{key}:={format_parameter(value)}"]
         return command
 
+    def check_realtime(self) -> None:
+        """Raise LaunchError unless this process may start children under SCHED_FIFO."""
+        if not self.realtime_priority or not set(REALTIME_NODES) & set(self.nodes):
+            return
+        probe = ["chrt", "--fifo", str(self.realtime_priority), "true"]
+        try:
+            completed = subprocess.run(probe, capture_output=True, text=True, timeout=10)
+        except FileNotFoundError as exc:
+            raise LaunchError("realtime_priority needs chrt (util-linux), which is not installed") from exc
+        if completed.returncode != 0:
+            raise LaunchError(f"realtime_priority {self.realtime_priority}: `{' '.join(probe)}` failed "
+                              f"({completed.stderr.strip()}); SCHED_FIFO needs CAP_SYS_NICE or an rtprio "
+                              "limit (ulimit -r)")
+
     def start(self) -> None:
+        self.check_realtime()
         self.log_dir.mkdir(parents=True, exist_ok=True)
         env = ros_environment(self.domain_id, self.install, self.log_dir)
         commands = {name: self.command(name) for name in self.nodes}  # all missing executables fail first

@@ -25,6 +25,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--domain-id", type=int, default=0, metavar="N", help="ROS_DOMAIN_ID (default 0)")
     parser.add_argument("--log-dir", type=Path, default=Path("build/graph"), metavar="DIR",
                         help="one <node>.log per process (default build/graph)")
+    parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
+                        help="run particle_filter and trigger_controller under SCHED_FIFO priority N (1..99) "
+                             "for the lowest measurement -> cmd_vel latency; needs CAP_SYS_NICE or ulimit -r "
+                             "(default 0: normal scheduling)")
     parser.add_argument("--timeout", type=float, default=None, metavar="S",
                         help="wall seconds before the run is aborted (default: 60 + 3 x duration / rate)")
     parser.set_defaults(func=run)
@@ -37,6 +41,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--duration must be >= 0 sim seconds, got {args.duration!r}")
     if args.rate is not None and not args.rate > 0:
         raise ValueError(f"--rate must be > 0, got {args.rate!r}")
+    if not 0 <= args.realtime_priority <= 99:
+        raise ValueError(f"--realtime-priority must lie in [0, 99], got {args.realtime_priority!r}")
     if not 0 <= args.domain_id <= 232:
         raise ValueError(f"--domain-id must lie in [0, 232], got {args.domain_id!r}")
     plant = {"duration": float(args.duration)}
@@ -55,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         plant["wait_for_node"] = "recorder"
     timeout = args.timeout if args.timeout is not None else 60.0 + 3.0 * args.duration / (args.rate or 1.0)
     result = run_graph(domain_id=args.domain_id, log_dir=args.log_dir, timeout=timeout, params_file=args.params,
-                       overrides=overrides, nodes=nodes)
+                       overrides=overrides, nodes=nodes, realtime_priority=args.realtime_priority)
     for name, code in result.returncodes.items():
         print(f"{name}: exit {code}")
     for problem in result.problems:

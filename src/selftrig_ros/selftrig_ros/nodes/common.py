@@ -41,6 +41,7 @@ from rclpy.signals import SignalHandlerOptions
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -174,6 +175,16 @@ class ConfiguredNode(Node):
         self.config = config
         self.diagnostics = Diagnostics(self)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
+        """Node.create_publisher without rclpy's default QoS-event handlers.
+
+        Each handler is a waitable that the Python executor visits on every wake-up (about 4 us
+        each here, two per publisher). They only log that a subscriber offers incompatible QoS or
+        type, which that subscriber's own handlers (ours keep theirs) report as well.
+        """
+        kwargs.setdefault("event_callbacks", PublisherEventCallbacks(use_default_callbacks=False))
+        return super().create_publisher(msg_type, topic, qos_profile, **kwargs)
 
     def check_parameters(self, config) -> None:
         """Raise ParameterError when ``config`` cannot be used (hook; default: accept)."""
@@ -418,6 +429,16 @@ class Diagnostics:
 
 
 # ------------------------------------------------------------------------------------ main loop
+
+
+def all_readers_matched(node: Node, publisher) -> bool:
+    """True when ``publisher`` has matched at least one reader and every reader discovered on its topic.
+
+    The graph (``count_subscribers``) learns of a reader before the writer has matched it, and a
+    volatile writer does not deliver to a reader it has not matched yet: a node that starts
+    sending on the graph count alone can lose its first samples to a node that is up already.
+    """
+    return publisher.get_subscription_count() >= max(1, node.count_subscribers(publisher.topic_name))
 
 
 def limit_torch_threads() -> None:

@@ -1,18 +1,22 @@
 """particle_filter: the core ParticleFilter fed by the intermittent transmissions.
 
-Inputs: selftrig/measurement (y_hat) and selftrig/reference_measurement (w_hat_p) paired by stamp;
+Inputs: selftrig/measurement (y_hat); selftrig/reference_measurement (w_hat_p, same stamp);
 selftrig/transmission_lost (Header, stamp t_i: the plant reports a transmission the link dropped);
 cmd_vel (the input held since the previous transmission).
 
-At transmission t_i the filter predicts over tau = t_i - t_{i-1} with the command that answered
-t_{i-1} and the w_hat_p received at t_{i-1} (what the controller assumed over that interval),
-then updates with y_hat (predict-only for a lost transmission); the first transmission
-initialises the cloud. The prediction is prepared as soon as the controller's schedule
-(selftrig/next_transmission) and command for t_{i-1} are in, so a transmission that comes as
-scheduled costs only the update on the measurement -> estimate path (/diagnostics
-``status/prepared_predictions`` counts used and discarded ones; the numbers are the same either way). When the command for t_{i-1} has not arrived, the filter waits up to
-``command_wait`` wall seconds, then uses the latest command it has (counted as
-``missing_commands``). Output after every transmission: selftrig/estimate (PoseWithCovarianceStamped,
+At transmission t_i the filter predicts over tau = t_i - t_{i-1} with the inputs of that
+interval, the command that answered t_{i-1} and the w_hat_p of t_{i-1} (what the controller
+assumed; after a lost transmission the last w_hat_p before it, as in the controller), then
+updates with y_hat (predict-only for a lost transmission); the first transmission initialises
+the cloud. The update runs as soon as y_hat arrives: w_hat_p of t_i is only needed for the
+*next* interval, so the estimate does not wait for it. The prediction is prepared as soon as the
+controller's schedule (selftrig/next_transmission) and the inputs of the coming interval are in,
+so a transmission that comes as scheduled costs only the update on the measurement -> estimate
+path (/diagnostics ``status/prepared_predictions`` counts used and discarded ones; the numbers
+are the same either way). When an input of the interval has not arrived, the filter waits up to
+``command_wait`` wall seconds, then uses the latest one it has (counted as ``missing_commands``
+and ``missing_references``; with no w_hat_p at all it re-initialises from y_hat). Output after
+every transmission: selftrig/estimate (PoseWithCovarianceStamped,
 frame base_link, stamp t_i: position.x = x1, position.y = x2, orientation = yaw x3; covariance
 rows/columns x, y, yaw = indices 0, 1, 5 of the 6x6 matrix, the rest 0) and, with
 ``publish_particles``, selftrig/particles (geometry_msgs/PoseArray, same convention, the first
@@ -100,10 +104,12 @@ class ParticleFilterNode(ConfiguredNode):
             raise ParameterError(f"invalid filter parameters: {exc}") from exc
 
     def _reset(self, _topic: str) -> None:
-        self._pending: dict[int, dict] = {}
+        self._pending: dict[int, np.ndarray | None] = {}  # stamp -> y_hat, None for a lost transmission
+        self._references: dict[int, np.ndarray] = {}  # w_hat_p of transmissions not yet processed
         self._initialised = False
         self._last_stamp: int | None = None
-        self._w_hat_prev: np.ndarray | None = None
+        self._w_hat_prev: np.ndarray | None = None  # w_hat_p of the interval after _last_stamp
+        self._reference_due: int | None = None  # stamp of the w_hat_p that _w_hat_prev still waits for
         self._command = (-1, np.zeros(2))
         self._ready_since: float | None = None
         self._schedule_ns = -1
@@ -115,20 +121,26 @@ class ParticleFilterNode(ConfiguredNode):
         v = msg.vector
         stamp = self._gate.accept("selftrig/measurement", msg.header, (v.x, v.y, v.z), ROBOT_FRAME)
         if stamp is not None and self._is_new(stamp, "selftrig/measurement"):
-            self._pending.setdefault(stamp, {})["y"] = np.array([v.x, v.y, v.z])
+            self._pending[stamp] = np.array([v.x, v.y, v.z])
             self._process()
 
     def _on_reference(self, msg: TwistStamped) -> None:
         stamp = self._gate.accept("selftrig/reference_measurement", msg.header, twist_values(msg.twist),
                                   REFERENCE_FRAME)
-        if stamp is not None and self._is_new(stamp, "selftrig/reference_measurement"):
-            self._pending.setdefault(stamp, {})["w"] = np.array([msg.twist.linear.x, msg.twist.angular.z])
+        if stamp is None:
+            return
+        w_hat = np.array([msg.twist.linear.x, msg.twist.angular.z])
+        if stamp == self._reference_due:
+            self._w_hat_prev, self._reference_due = w_hat, None
             self._process()
+            self._prepare_next()
+        elif self._is_new(stamp, "selftrig/reference_measurement"):
+            self._references[stamp] = w_hat
 
     def _on_lost(self, msg: Header) -> None:
         stamp = self._gate.accept(LOST_TOPIC, msg, (), ROBOT_FRAME)
         if stamp is not None and self._is_new(stamp, LOST_TOPIC):
-            self._pending.setdefault(stamp, {})["lost"] = True
+            self._pending[stamp] = None
             self._process()
 
     def _on_cmd(self, msg: TwistStamped) -> None:
@@ -147,12 +159,12 @@ class ParticleFilterNode(ConfiguredNode):
     def _prepare_next(self) -> None:
         """Predict over the scheduled interval before its measurement arrives (off the latency path).
 
-        Needs the schedule and the command that answered the last transmission; the core filter
-        adopts the prediction only if the next transmission comes exactly as scheduled.
+        Needs the schedule and the inputs of the interval after the last transmission; the core
+        filter adopts the prediction only if the next transmission comes exactly as scheduled.
         """
         last = self._last_stamp
-        if (not self._initialised or self._pending or last is None or self._schedule_ns <= last
-                or self._command[0] != last or self._w_hat_prev is None or self._prepared_for == self._schedule_ns):
+        if (not self._initialised or self._pending or self._schedule_ns <= last or not self._inputs_ready()
+                or self._prepared_for == self._schedule_ns):
             return
         self._prepared_for = self._schedule_ns
         self._filter.prepare_predict(self._command[1], self._w_hat_prev, (self._schedule_ns - last) / NS_PER_S)
@@ -165,27 +177,27 @@ class ParticleFilterNode(ConfiguredNode):
 
     # ------------------------------------------------------------------ filtering
 
+    def _inputs_ready(self) -> bool:
+        """The command and w_hat_p of the interval after the last transmission have arrived."""
+        return self._command[0] >= self._last_stamp and self._reference_due is None
+
     def _process(self) -> None:
         while self._pending:
             stamp = min(self._pending)
-            entry = self._pending[stamp]
-            if not self._complete(entry):
-                if any(self._complete(e) for s, e in self._pending.items() if s > stamp):
-                    del self._pending[stamp]
-                    self.diagnostics.count("incomplete_transmissions")
-                    continue
-                return
-            if self._initialised and self._command[0] < self._last_stamp:
+            if self._initialised and not self._inputs_ready():
                 now = time.monotonic()
                 self._ready_since = self._ready_since or now
                 remaining = self.config.command_wait - (now - self._ready_since)
                 if remaining > 0:
                     self._retry_in(remaining)
                     return
-                self.diagnostics.count("missing_commands")
+                if self._command[0] < self._last_stamp:
+                    self.diagnostics.count("missing_commands")
+                if self._reference_due is not None:
+                    self.diagnostics.count("missing_references")
+                    self._reference_due = None
             self._ready_since = None
-            del self._pending[stamp]
-            self._filter_step(stamp, entry)
+            self._filter_step(stamp, self._pending.pop(stamp))
 
     def _retry_in(self, seconds: float) -> None:
         """Run :meth:`_process` again when the command wait expires (a one-shot timer: a periodic
@@ -198,26 +210,25 @@ class ParticleFilterNode(ConfiguredNode):
         self._retry_timer = None
         self._process()
 
-    @staticmethod
-    def _complete(entry: dict) -> bool:
-        return bool(entry.get("lost")) or ("y" in entry and "w" in entry)
-
-    def _filter_step(self, stamp: int, entry: dict) -> None:
+    def _filter_step(self, stamp: int, y_hat: np.ndarray | None) -> None:
         started = time.perf_counter()
-        lost = bool(entry.get("lost"))
-        if not self._initialised:
+        lost = y_hat is None
+        if not self._initialised or self._w_hat_prev is None:  # no interval input can be predicted with
             if lost:
                 self.diagnostics.count("lost_before_initialisation")
                 return
-            estimate = self._filter.initialise(entry["y"])
+            estimate = self._filter.initialise(y_hat)
             self._initialised = True
         else:
             tau = (stamp - self._last_stamp) / NS_PER_S
-            estimate = self._filter.step(self._command[1], self._w_hat_prev, tau, None if lost else entry["y"])
+            estimate = self._filter.step(self._command[1], self._w_hat_prev, tau, y_hat)
         if lost:
             self.diagnostics.count("predict_only_steps")
         else:
-            self._w_hat_prev = entry["w"]
+            self._reference_due = stamp
+            self._adopt_reference()
+        for old in [s for s in self._references if s <= stamp]:
+            del self._references[old]
         if estimate.reinitialised:
             self.diagnostics.count("reinitialisations")
         self._last_stamp = stamp
@@ -226,6 +237,12 @@ class ParticleFilterNode(ConfiguredNode):
         self.diagnostics.set_status("ess", f"{estimate.ess:.1f}")
         self.diagnostics.set_status("prepared_predictions", f"used {self._filter.prepared_used}, "
                                     f"discarded {self._filter.prepared_discarded}")
+
+    def _adopt_reference(self) -> None:
+        """Take w_hat_p of the last transmission if it came before its measurement."""
+        w_hat = self._references.get(self._reference_due)
+        if w_hat is not None:
+            self._w_hat_prev, self._reference_due = w_hat, None
 
     def _publish(self, stamp_ns: int, estimate) -> None:
         header = Header(stamp=to_stamp(stamp_ns), frame_id=ROBOT_FRAME)

@@ -3,15 +3,26 @@
 Time
 ----
 Sim time is an integer number of nanoseconds advanced by a steady (wall) timer: every tick adds
-``real_time_factor`` times the elapsed wall time, capped at ``max_step``. Between events R1 moves
-on an exact arc (core.model.advance_pose), so results do not depend on the tick. Events: the
+``real_time_factor`` times the elapsed wall time, capped at ``max_step``. The tick sleeps until
+the wall time of the next event (no shorter than ``tick_period``, no longer than ``max_step``)
+and a lockstep wait ends in the callback that completes it: the plant does not poll, because
+every wake-up of a Python node costs a fraction of a millisecond of the two cores that the
+filter and the controller need at a transmission. Between events R1 moves on an exact arc
+(core.model.advance_pose), so results do not depend on the tick. Events: the
 /clock grid (``clock_rate``), the robot/pose grid (``pose_rate``), transmission instants, the
-watchdog deadline and ``duration``. /clock is also published at every transmission instant.
+watchdog deadline and ``duration``. /clock keeps to its grid (each instant once) and is not
+published at transmission instants: a measurement is on the latency path to cmd_vel, and a
+receiver that handles a clock tick first makes it wait (about 0.6 ms per rclpy wake-up here).
+A receiver therefore sees a measurement up to one clock period (1 / ``clock_rate``, at most
+0.05 s: the range of ``clock_rate``) before its clock reaches the stamp, which the nodes'
+default ``max_future`` of 0.05 s admits. The one exception is the lockstep wait for a fresh
+reference sample, which publishes /clock at t_i so that the generator's sim-time timer fires.
 
 Start-up handshake
 ------------------
 The clock is held at 0 until (a) a reference sample (reference/pose + reference/twist of the same
-stamp) arrived, (b) selftrig/measurement and selftrig/reference_measurement have a subscriber and
+stamp) arrived, (b) the selftrig/measurement and selftrig/reference_measurement writers have
+matched every subscriber the graph shows (at least one; nodes.common.all_readers_matched) and
 (c) the controller published the initial latched schedule (selftrig/next_transmission, stamp 0):
 the controller sends it once its own inputs and outputs are matched, and (d) with
 ``wait_for_node`` set, a node of that name (the recorder, a test probe) has subscriptions. ``startup_timeout`` (wall)
@@ -64,7 +75,8 @@ from selftrig_ros.core.config import NoiseModel
 from selftrig_ros.core.model import advance_pose, tracking_error
 from selftrig_ros.core.sensor import Sensor
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, ConfiguredNode,
-                                       MessageGate, ParameterError, RunComplete, param, pose_values,
+                                       MessageGate, ParameterError, RunComplete, all_readers_matched, param,
+                                       pose_values,
                                        quaternion_to_yaw, run_node, stamp_ns, to_stamp, topic_qos,
                                        twist_values, yaw_to_quaternion)
 
@@ -77,8 +89,9 @@ class PlantParams:
     duration: float = param(12.0, "sim seconds to run; then the plant ends the run", low=0.0, high=1e6)
     real_time_factor: float = param(1.0, "sim seconds per wall second", low=1e-3, high=1e4, read_only=False)
     max_step: float = param(0.05, "largest wall interval credited to one tick [s] (load spikes)", low=1e-3, high=1.0)
-    tick_period: float = param(0.002, "wall period of the simulation tick [s]", low=1e-4, high=0.1)
-    clock_rate: float = param(100.0, "/clock publication rate [Hz of sim time]", low=1.0, high=10000.0)
+    tick_period: float = param(0.002, "shortest wall interval between two simulation ticks [s]", low=1e-4, high=0.1)
+    clock_rate: float = param(100.0, "/clock publication rate [Hz of sim time]; >= 20 so that the clock lags "
+                              "a measurement by at most the receivers' max_future (0.05 s)", low=20.0, high=10000.0)
     pose_rate: float = param(50.0, "robot/pose publication rate [Hz of sim time]", low=0.1, high=10000.0)
     lockstep: bool = param(True, "hold sim time at each transmission until the controller answered", read_only=False)
     lockstep_timeout: float = param(2.0, "longest wall wait of one lockstep phase [s]", low=1e-3, high=600.0,
@@ -120,6 +133,7 @@ class PlantSim(ConfiguredNode):
         self.t_ns = 0
         self.pose = np.asarray(cfg.initial_pose, dtype=np.float64)
         self._pose_published_ns = -1
+        self._clock_published_ns = -1
         self.u = np.zeros(2)
         self._u_stamp_ns = -1
         self._reference: tuple[int, np.ndarray, np.ndarray] | None = None
@@ -196,6 +210,7 @@ class PlantSim(ConfiguredNode):
             self._watchdog_ns = None
             if stamp == self.last_tx_ns:
                 self._answer_cmd = True
+                self._end_wait()
         if self.watchdog_stopped:
             self.watchdog_stopped = False
             self.get_logger().info(f"command resumed at t = {self.t_ns / NS_PER_S:.3f} s")
@@ -218,6 +233,9 @@ class PlantSim(ConfiguredNode):
         if stamp < self.t_ns:
             self.diagnostics.count("late_schedules")
         self._answer_schedule = True
+        if self._phase == "running":
+            self._arm_tick()  # the next event may now be earlier
+        self._end_wait()
 
     def _on_reference_pose(self, msg: PoseStamped) -> None:
         stamp = self._gate.accept("reference/pose", msg.header, pose_values(msg.pose), WORLD_FRAME)
@@ -237,6 +255,7 @@ class PlantSim(ConfiguredNode):
             del self._pending_reference[stamp]
             if self._reference is None or stamp >= self._reference[0]:
                 self._reference = (stamp, entry["pose"], entry["twist"])
+                self._end_wait()
             # Unpaired halves older than a complete sample will never be used.
             for old in [s for s in self._pending_reference if s < stamp]:
                 del self._pending_reference[old]
@@ -245,29 +264,46 @@ class PlantSim(ConfiguredNode):
 
     def _tick(self) -> None:
         now = time.monotonic()
-        elapsed = min(now - self._last_wall, self.config.max_step)
-        self._last_wall = now
         if self._phase == "startup":
+            self._last_wall = now
             self._startup()
-            return
-        if not self._resolve_wait(now):
-            return
-        target = self.t_ns + round(elapsed * self.config.real_time_factor * NS_PER_S)
-        while self._phase == "running" and self.t_ns < target:
-            self._advance_until(target)
+        elif self._resolve_wait(now):
+            elapsed = min(now - self._last_wall, self.config.max_step)
+            self._last_wall = now
+            target = self.t_ns + round(elapsed * self.config.real_time_factor * NS_PER_S)
+            while self._phase == "running" and self.t_ns < target:
+                self._advance_until(target)
+        self._arm_tick()
+
+    def _end_wait(self) -> None:
+        """Run the tick at once when a callback may have completed a lockstep wait."""
+        if self._phase in ("await_reference", "await_answer"):
+            self._tick()
+
+    def _arm_tick(self) -> None:
+        """Set the tick timer to the wall time of the next event (a wait's deadline while waiting)."""
+        cfg = self.config
+        if self._phase == "running":
+            wall = (self._next_event_ns() - self.t_ns) / (cfg.real_time_factor * NS_PER_S)
+        elif self._phase == "startup":
+            wall = cfg.tick_period
+        else:
+            wall = self._phase_deadline - time.monotonic()
+        self._timer.timer_period_ns = round(min(max(wall, cfg.tick_period), cfg.max_step) * NS_PER_S)
+        self._timer.reset()
 
     def _startup(self) -> None:
         missing = []
         if self._reference is None:
             missing.append("a reference sample")
-        for topic in ("selftrig/measurement", "selftrig/reference_measurement"):
-            if self.count_subscribers(topic) == 0:
-                missing.append(f"a subscriber of {topic}")
+        for publisher in (self._meas_pub, self._ref_meas_pub):
+            if not all_readers_matched(self, publisher):
+                missing.append(f"matched subscribers of {publisher.topic_name}")
         if self.config.wait_for_node and not self._node_subscribed(self.config.wait_for_node):
             missing.append(f"node {self.config.wait_for_node!r}")
         if not self._startup_schedule:
             missing.append("the controller's initial schedule (selftrig/next_transmission, stamp 0)")
-        self._publish_clock()
+        self._clock_pub.publish(ClockMsg(clock=to_stamp(0)))  # every tick: nodes that join late see t = 0
         if not missing:
             self.get_logger().info("graph ready: starting sim time")
             self._set_phase("running")
@@ -292,7 +328,10 @@ class PlantSim(ConfiguredNode):
         self.diagnostics.set_status("phase", phase)
 
     def _resolve_wait(self, now: float) -> bool:
-        """Leave a lockstep phase when its condition holds or it timed out; True when running."""
+        """Leave a lockstep phase when its condition holds or it timed out; True when running.
+
+        The wall time spent waiting is not credited to sim time (that is what lockstep means).
+        """
         if self._phase == "await_reference":
             if self._reference_fresh() or self._timed_out(now, "reference"):
                 self._transmit()
@@ -300,8 +339,10 @@ class PlantSim(ConfiguredNode):
             if self._answer_cmd and self._answer_schedule:
                 self.diagnostics.latency("lockstep_answer_wall", now - self._wait_started)
                 self._set_phase("running")
+                self._last_wall = now
             elif self._timed_out(now, "answer"):
                 self._set_phase("running")
+                self._last_wall = now
         return self._phase == "running"
 
     def _timed_out(self, now: float, what: str) -> bool:
@@ -321,15 +362,23 @@ class PlantSim(ConfiguredNode):
     def _next_grid(self, step_ns: int) -> int:
         return (self.t_ns // step_ns + 1) * step_ns
 
-    def _advance_until(self, target: int) -> None:
-        """Move to the next event at or before ``target`` and handle it."""
-        end_ns = round(self.config.duration * NS_PER_S)
-        candidates = [target, end_ns, self.next_tx_ns, self._next_grid(self._clock_step_ns),
+    def _next_event_ns(self) -> int:
+        """Sim time of the next event: end, transmission, /clock or pose grid, watchdog deadline."""
+        candidates = [round(self.config.duration * NS_PER_S), self.next_tx_ns, self._next_grid(self._clock_step_ns),
                       self._next_grid(self._pose_step_ns)]
         if self._watchdog_ns is not None:
             candidates.append(self._watchdog_ns)
-        event = max(min(candidates), self.t_ns)
+        return min(candidates)
+
+    def _advance_until(self, target: int) -> None:
+        """Move to the next event at or before ``target`` and handle it."""
+        end_ns = round(self.config.duration * NS_PER_S)
+        event = max(min(target, self._next_event_ns()), self.t_ns)
         self._integrate_to(event)
+        if self.t_ns >= end_ns:
+            self._finish()
+        if self.t_ns >= self.next_tx_ns:  # before the grid messages of the same instant (latency path)
+            self._transmission_due()
         if self.t_ns % self._clock_step_ns == 0:
             self._publish_clock()
         if self.t_ns % self._pose_step_ns == 0:
@@ -341,10 +390,6 @@ class PlantSim(ConfiguredNode):
             self.diagnostics.count("watchdog_stops")
             self.diagnostics.throttled_warning("watchdog", f"no command for {self.config.watchdog_timeout:g} s after "
                                                f"it was due: robot stopped at t = {self.t_ns / NS_PER_S:.3f} s")
-        if self.t_ns >= end_ns:
-            self._finish()
-        if self.t_ns >= self.next_tx_ns:
-            self._transmission_due()
 
     def _integrate_to(self, t_ns: int) -> None:
         if t_ns > self.t_ns:
@@ -353,8 +398,8 @@ class PlantSim(ConfiguredNode):
             self.t_ns = t_ns
 
     def _transmission_due(self) -> None:
-        self._publish_clock()
         if self.config.lockstep and not self._reference_fresh():
+            self._publish_clock()  # the generator's sim-time timer needs t_i to send the sample
             self._set_phase("await_reference")
             return
         self._transmit()
@@ -380,8 +425,6 @@ class PlantSim(ConfiguredNode):
             return
         pose_r2, twist = self._reference_pose_now()
         stamp = to_stamp(t_i)
-        truth = tracking_error(self.pose[None, :], pose_r2[None, :])[0]
-        self._publish_vector(self._truth_pub, TRUE_ERROR_TOPIC, stamp, truth)
         transmission = self._sensor.sample(self.pose[None, :], pose_r2[None, :], twist)
         if transmission is None:
             self._lost_pub.publish(Header(stamp=stamp, frame_id=ROBOT_FRAME))
@@ -394,6 +437,8 @@ class PlantSim(ConfiguredNode):
             ref.twist.linear.x, ref.twist.angular.z = (float(v) for v in transmission.reference_measurement)
             self._ref_meas_pub.publish(ref)
             self.diagnostics.published("selftrig/reference_measurement")
+        truth = tracking_error(self.pose[None, :], pose_r2[None, :])[0]
+        self._publish_vector(self._truth_pub, TRUE_ERROR_TOPIC, stamp, truth)
         self.diagnostics.count("transmissions")
         if self._watchdog_ns is None and not self.watchdog_stopped:
             self._watchdog_ns = t_i + round(self.config.watchdog_timeout * NS_PER_S)
@@ -408,6 +453,9 @@ class PlantSim(ConfiguredNode):
         self.diagnostics.published(topic)
 
     def _publish_clock(self) -> None:
+        if self.t_ns == self._clock_published_ns:
+            return
+        self._clock_published_ns = self.t_ns
         self._clock_pub.publish(ClockMsg(clock=to_stamp(self.t_ns)))
 
     def _publish_robot_pose(self) -> None:

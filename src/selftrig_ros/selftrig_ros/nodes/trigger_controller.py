@@ -4,8 +4,8 @@ Start-up: builds the tau_max provider (core.taumax.make_tau_max) and the policy 
 call (:func:`build_policy`). ``policy:=adp`` with a missing or unreadable model file fails fast
 (exit 1) unless ``fallback:=tau_max``; then the node runs the tau_max policy and /diagnostics
 says so at level WARN (``status/policy``, ``status/fallback_reason``). Once its inputs
-(selftrig/estimate, selftrig/reference_measurement) have publishers and its outputs (cmd_vel,
-selftrig/next_transmission) subscribers, it publishes the initial latched schedule (stamp 0):
+(selftrig/estimate, selftrig/reference_measurement) have matched publishers and its outputs
+(cmd_vel, selftrig/next_transmission) have matched every discovered subscriber, it publishes the initial latched schedule (stamp 0):
 the plant's start signal.
 
 Per transmission t_i: the estimate (stamp t_i) is paired with the reference measurement of the
@@ -34,8 +34,8 @@ from selftrig_ros.core.errors import ModelFileError
 from selftrig_ros.core.paths import default_models_dir
 from selftrig_ros.core.policies import held_input, make_policy
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, ConfiguredNode, MessageGate,
-                                       ParameterError, param, pose_values, quaternion_to_yaw, run_node,
-                                       to_stamp, topic_qos, twist_values)
+                                       ParameterError, all_readers_matched, param, pose_values, quaternion_to_yaw,
+                                       run_node, to_stamp, topic_qos, twist_values)
 
 LOST_TOPIC = "selftrig/transmission_lost"
 DEFAULT_MODEL_FILE = "value_net.pt"
@@ -139,10 +139,11 @@ class TriggerController(ConfiguredNode):
         self._tau_pub = self.create_publisher(Vector3Stamped, "selftrig/tau", topic_qos("selftrig/tau"))
         self._schedule_pub = self.create_publisher(Header, "selftrig/next_transmission",
                                                    topic_qos("selftrig/next_transmission"))
-        self.create_subscription(PoseWithCovarianceStamped, "selftrig/estimate", self._on_estimate,
-                                 topic_qos("selftrig/estimate"))
-        self.create_subscription(TwistStamped, "selftrig/reference_measurement", self._on_reference,
-                                 topic_qos("selftrig/reference_measurement"))
+        self._inputs = (
+            self.create_subscription(PoseWithCovarianceStamped, "selftrig/estimate", self._on_estimate,
+                                     topic_qos("selftrig/estimate")),
+            self.create_subscription(TwistStamped, "selftrig/reference_measurement", self._on_reference,
+                                     topic_qos("selftrig/reference_measurement")))
         self.create_subscription(Header, LOST_TOPIC, self._on_lost, topic_qos(LOST_TOPIC))
         self._ready_timer = self.create_timer(0.05, self._announce_when_ready,
                                               clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -161,10 +162,8 @@ class TriggerController(ConfiguredNode):
         self._last_decided = -1
 
     def _announce_when_ready(self) -> None:
-        ready = (self.count_publishers("selftrig/estimate") > 0
-                 and self.count_publishers("selftrig/reference_measurement") > 0
-                 and self.count_subscribers("cmd_vel") > 0
-                 and self.count_subscribers("selftrig/next_transmission") > 0)
+        ready = (all(subscription.get_publisher_count() > 0 for subscription in self._inputs)
+                 and all_readers_matched(self, self._cmd_pub) and all_readers_matched(self, self._schedule_pub))
         if ready:
             self._ready_timer.cancel()
             self._schedule_pub.publish(Header(stamp=to_stamp(0), frame_id=""))
