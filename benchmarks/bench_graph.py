@@ -20,11 +20,17 @@ run): lockstep slows sim time when the graph cannot keep up, so the nominal rate
 Free-running turns a wall latency L into a sim delay L x rate, so it keeps a 1 ms (sim)
 schedule only while L < 1 ms / rate: it emulates network delay and is reported, not targeted.
 
-Latency: the recorder runs on wall time (use_sim_time false), so each message's bag log time is
-its wall arrival at the recorder. Measurement and cmd_vel are paired by stamp; latency = arrival
-of the command - arrival of the measurement (both at the recorder, so the transport delay to it
-cancels to first order). It is measured at real time (the shipped real_time_factor, the
-headline) and at 40x, where /clock and the pose topics arrive 40 times as often in wall time
+Latency (measurement -> cmd_vel), paired by stamp, measured two ways in the same run:
+
+- publish to publish (the headline): a probe node in this process (:class:`PublishTimeProbe`)
+  subscribes to both topics and keeps each sample's DDS source timestamp, the wall time at which
+  the plant published the measurement and the controller the command (one machine, one clock).
+- arrival to arrival at the recorder: the recorder runs on wall time (use_sim_time false), so a
+  message's bag log time is its wall arrival there. This adds the recorder's own wake-up delay
+  for each of the two messages (about 1.5 ms at p99 here), so it overstates the tail; earlier
+  tables quoted it.
+
+It is measured at real time (the shipped real_time_factor, the headline) and at 40x, where /clock and the pose topics arrive 40 times as often in wall time
 and compete for the two cores. The nodes' own /diagnostics latency statistics (decide_wall,
 filter_step_wall, the plant's lockstep_answer_wall: mean and max) are read from the same bag.
 
@@ -35,10 +41,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from rosutil import private_context  # noqa: E402
 
 TARGET_RATE = 10.0
 TARGET_LATENESS_NS = 1_000_000  # 1 ms sim time
@@ -46,6 +57,66 @@ TARGET_LATENCY_P99_MS = 5.0
 DOMAIN_ID = 91
 RECORDED = ("selftrig/measurement", "selftrig/transmission_lost", "selftrig/next_transmission", "cmd_vel",
             "/diagnostics")
+
+
+class PublishTimeProbe:
+    """Source timestamps [ns, wall] of selftrig/measurement and cmd_vel samples, by stamp.
+
+    A node on its own rclpy Context, spun in a thread while the graph runs::
+
+        with PublishTimeProbe(domain_id=91) as probe:
+            run_graph(...)
+        latency_ms = probe.latency_ms()
+    """
+
+    TOPICS = ("selftrig/measurement", "cmd_vel")
+
+    def __init__(self, *, domain_id: int) -> None:
+        self._domain_id = domain_id
+        self.published: dict[str, dict[int, int]] = {topic: {} for topic in self.TOPICS}
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name="publish-time-probe", daemon=True)
+
+    def __enter__(self) -> "PublishTimeProbe":
+        self._thread.start()
+        if not self._ready.wait(30.0):
+            raise RuntimeError("the publish-time probe did not start within 30 s")
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self._stop.set()
+        self._thread.join(timeout=30.0)
+
+    def _spin(self) -> None:
+        from geometry_msgs.msg import TwistStamped, Vector3Stamped
+        from rclpy.executors import SingleThreadedExecutor
+
+        from selftrig_ros.nodes.common import stamp_ns, topic_qos
+
+        with private_context(self._domain_id) as context:
+            import rclpy
+
+            node = rclpy.create_node("latency_probe", context=context)
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(node)
+            for topic, message_type in zip(self.TOPICS, (Vector3Stamped, TwistStamped)):
+                store = self.published[topic]
+                node.create_subscription(
+                    message_type, topic,
+                    lambda msg, info, store=store: store.setdefault(stamp_ns(msg.header.stamp),
+                                                                    info["source_timestamp"]),
+                    topic_qos(topic, depth=100))
+            self._ready.set()
+            while not self._stop.is_set():
+                executor.spin_once(timeout_sec=0.05)
+            executor.shutdown()
+            node.destroy_node()
+
+    def latency_ms(self) -> np.ndarray:
+        """Command publish - measurement publish [ms] of every stamp with both samples."""
+        measured, commanded = (self.published[topic] for topic in self.TOPICS)
+        return np.array([(commanded[s] - measured[s]) / 1e6 for s in sorted(measured) if s in commanded])
 
 
 def controller_policy() -> tuple[str, str]:
@@ -118,10 +189,11 @@ def node_latency_stats(diagnostics: dict[str, dict[str, str]]) -> dict:
 
 
 def run_once(rate: float, lockstep: bool, duration: float, policy: str, workdir: Path,
-             label: str = "") -> tuple[dict, np.ndarray]:
+             label: str = "", realtime_priority: int = 0) -> tuple[dict, dict[str, np.ndarray]]:
+    """One recorded graph run; (record, latencies [ms] publish to publish and at the recorder)."""
     from selftrig_ros.launcher import GRAPH_NODES, run_graph
 
-    tag = f"{label}rate{rate:g}_{'lockstep' if lockstep else 'free'}"  # the recorder refuses an existing bag
+    tag = f"{label}rate{rate:g}_{'lockstep' if lockstep else 'free'}_rt{realtime_priority}"  # no bag is overwritten
     bag = workdir / f"bag_{tag}"
     overrides = {
         "plant_sim": {"duration": duration, "real_time_factor": float(rate), "lockstep": lockstep,
@@ -129,35 +201,57 @@ def run_once(rate: float, lockstep: bool, duration: float, policy: str, workdir:
         "trigger_controller": {"policy": policy},
         "recorder": {"bag_path": str(bag), "use_sim_time": False, "topics": list(RECORDED)},
     }
-    result = run_graph(domain_id=DOMAIN_ID, log_dir=workdir / f"logs_{tag}", overrides=overrides,
-                       nodes=("recorder",) + GRAPH_NODES, timeout=90.0 + 3.0 * duration / rate)
+    with PublishTimeProbe(domain_id=DOMAIN_ID) as probe:
+        result = run_graph(domain_id=DOMAIN_ID, log_dir=workdir / f"logs_{tag}", overrides=overrides,
+                           nodes=("recorder",) + GRAPH_NODES, timeout=90.0 + 3.0 * duration / rate,
+                           realtime_priority=realtime_priority)
     record = {"real_time_factor": rate, "lockstep": lockstep, "exit_ok": result.ok, "problems": result.problems,
               "wall_s": result.wall_seconds}
-    latency = np.empty(0)
+    arrival_latency = np.empty(0)
     try:
-        analysis, latency = analyse_bag(bag, duration)
+        analysis, arrival_latency = analyse_bag(bag, duration)
         record.update(analysis)
     except Exception as exc:  # a broken run leaves no readable bag: report it, do not abort the suite
         record["bag_error"] = f"{type(exc).__name__}: {exc}"
     record["kept_schedule"] = bool(result.ok and "bag_error" not in record and record["transmissions"] > 1
                                    and record["unscheduled_transmissions"] == 0 and record["late_over_1ms"] == 0)
-    return record, latency
+    return record, {"publish": probe.latency_ms(), "recorder_arrival": arrival_latency}
 
 
-def latency_summary(rate: float, duration: float, record: dict, latency: np.ndarray) -> dict:
-    """Percentiles of one lockstep latency run; the target is judged at real time (rate 1)."""
-    summary = {"real_time_factor": rate, "lockstep": True, "duration_sim_s": duration, "samples": int(latency.size),
-               "p50_ms": float(np.median(latency)) if latency.size else None,
-               "p99_ms": float(np.percentile(latency, 99)) if latency.size else None,
-               "max_ms": float(latency.max()) if latency.size else None,
+def percentiles(latency: np.ndarray) -> dict:
+    if not latency.size:
+        return {"samples": 0, "p50_ms": None, "p99_ms": None, "max_ms": None}
+    return {"samples": int(latency.size), "p50_ms": float(np.median(latency)),
+            "p99_ms": float(np.percentile(latency, 99)), "max_ms": float(latency.max())}
+
+
+def latency_summary(rate: float, duration: float, record: dict, latencies: dict[str, np.ndarray],
+                    realtime_priority: int = 0) -> dict:
+    """Percentiles of one lockstep latency run, publish to publish (the target) and at the recorder."""
+    summary = {"real_time_factor": rate, "lockstep": True, "duration_sim_s": duration,
+               "realtime_priority": realtime_priority,
+               **percentiles(latencies["publish"]),
+               "recorder_arrival": percentiles(latencies["recorder_arrival"]),
                "achieved_real_time_factor": record.get("achieved_real_time_factor"),
                "node_latency": record.get("node_latency", {}), "exit_ok": record["exit_ok"],
                "target_p99_ms": TARGET_LATENCY_P99_MS}
-    summary["meets_target"] = bool(latency.size and summary["p99_ms"] <= TARGET_LATENCY_P99_MS)
+    summary["meets_target"] = bool(summary["samples"] and summary["p99_ms"] <= TARGET_LATENCY_P99_MS)
     return summary
 
 
-def run(rates: list[float], duration: float, latency_duration: float, latency_rates: list[float]) -> dict:
+def realtime_refusal(priority: int) -> str | None:
+    """Why the graph cannot run its path nodes at SCHED_FIFO ``priority`` here (None: it can)."""
+    from selftrig_ros.launcher import Graph, LaunchError
+
+    try:
+        Graph(domain_id=DOMAIN_ID, log_dir=Path(tempfile.gettempdir()), realtime_priority=priority).check_realtime()
+    except LaunchError as exc:
+        return str(exc)
+    return None
+
+
+def run(rates: list[float], duration: float, latency_duration: float, latency_rates: list[float],
+        realtime_priority: int) -> dict:
     policy, policy_note = controller_policy()
     with tempfile.TemporaryDirectory(prefix="bench_graph_") as workdir:
         workdir = Path(workdir)
@@ -168,12 +262,19 @@ def run(rates: list[float], duration: float, latency_duration: float, latency_ra
                 print(f"  graph rate {rate:g}x lockstep={lockstep}: kept={runs[-1]['kept_schedule']} "
                       f"max lateness {runs[-1].get('max_lateness_ms')} ms, "
                       f"unscheduled {runs[-1].get('unscheduled_transmissions')}", flush=True)
+        latency_cases = [(rate, 0) for rate in latency_rates]
+        refusal = realtime_refusal(realtime_priority) if realtime_priority else "not requested"
+        if refusal is None:  # the path nodes under SCHED_FIFO, at the headline rate
+            latency_cases.insert(1, (latency_rates[0], realtime_priority))
         latencies = []
-        for rate in latency_rates:
-            record, latency = run_once(rate, True, latency_duration, policy, workdir, label="latency_")
-            latencies.append(latency_summary(rate, latency_duration, record, latency))
-            print(f"  latency at {rate:g}x: p50 {latencies[-1]['p50_ms']} ms, p99 {latencies[-1]['p99_ms']} ms "
-                  f"({latencies[-1]['samples']} samples)", flush=True)
+        for rate, priority in latency_cases:
+            record, latency = run_once(rate, True, latency_duration, policy, workdir, label="latency_",
+                                       realtime_priority=priority)
+            latencies.append(latency_summary(rate, latency_duration, record, latency, priority))
+            arrival = latencies[-1]["recorder_arrival"]
+            print(f"  latency at {rate:g}x, realtime priority {priority}: p50 {latencies[-1]['p50_ms']} ms, "
+                  f"p99 {latencies[-1]['p99_ms']} ms ({latencies[-1]['samples']} samples); at the recorder "
+                  f"p50 {arrival['p50_ms']} ms, p99 {arrival['p99_ms']} ms", flush=True)
     highest, achieved = {}, {}
     for lockstep in (True, False):
         passing = [r for r in runs if r["lockstep"] == lockstep and r["kept_schedule"]]
@@ -192,6 +293,7 @@ def run(rates: list[float], duration: float, latency_duration: float, latency_ra
         "latency_runs": latencies,
         # The headline: the slowest rate run, real time by default (what a robot would see).
         "latency": latencies[0],
+        "realtime_refusal": refusal,
     }
 
 
@@ -203,11 +305,17 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--latency-rates", type=float, nargs="+", default=[1.0, 40.0],
                         help="real-time factors of the latency runs; the slowest is the headline (default: "
                              "real time, as shipped, and 40x as a stress run)")
+    parser.add_argument("--realtime-priority", type=int, default=50,
+                        help="also run the headline latency case with particle_filter and trigger_controller "
+                             "under SCHED_FIFO at this priority, when permitted (0: skip)")
     parser.add_argument("--out", type=Path, default=None, help="JSON output (default: print only)")
     args = parser.parse_args(argv)
     if min(args.rates + args.latency_rates) <= 0 or args.duration <= 0 or args.latency_duration <= 0:
         parser.error("rates and durations must be > 0")
-    result = run(sorted(args.rates), args.duration, args.latency_duration, sorted(args.latency_rates))
+    if not 0 <= args.realtime_priority <= 99:
+        parser.error(f"--realtime-priority must lie in [0, 99], got {args.realtime_priority}")
+    result = run(sorted(args.rates), args.duration, args.latency_duration, sorted(args.latency_rates),
+                 args.realtime_priority)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=2) + "\n")

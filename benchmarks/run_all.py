@@ -40,7 +40,7 @@ BENCHMARKS = {
     "approximators": ("bench_approximators", [], ["--quick"]),
     "simulation": ("bench_simulation", ["--episodes", "20"], ["--episodes", "1"]),
     "graph": ("bench_graph", [], ["--rates", "20", "--duration", "3", "--latency-duration", "6",
-                                           "--latency-rates", "20"]),
+                                  "--latency-rates", "20", "--realtime-priority", "0"]),
     "transport": ("bench_transport", ["--round-trips", "500"], ["--round-trips", "30"]),
     "recorder": ("bench_recorder", ["--duration", "60", "--rates", "2000", "--domain-id", "90"],
                  ["--duration", "1", "--rates", "2000", "--domain-id", "90"]),
@@ -151,11 +151,19 @@ def summary_rows(results: dict) -> list[tuple[str, str, str, str]]:
                                      f"{run.get('unscheduled_transmissions')}, "
                                      f"{_fmt(run.get('achieved_real_time_factor'), 2)}x" for run in runs) + ")",
                          target, met))
-        for index, lat in enumerate(r["latency_runs"]):
-            rows.append((f"Graph: measurement -> cmd_vel wall latency, p50 / p99 ({lat['samples']} samples, "
-                         f"{lat['real_time_factor']:g}x lockstep)", f"{_fmt(lat['p50_ms'])} / {_fmt(lat['p99_ms'])} ms",
-                         f"p99 <= {lat['target_p99_ms']:g} ms" if index == 0 else "(stress run)",
-                         _met(lat["meets_target"]) if index == 0 else ""))
+        headline_rate = r["latency"]["real_time_factor"]
+        for lat in r["latency_runs"]:
+            arrival, priority = lat["recorder_arrival"], lat.get("realtime_priority", 0)
+            judged = lat["real_time_factor"] == headline_rate
+            scheduling = f"filter + controller SCHED_FIFO {priority}" if priority else "default scheduling"
+            rows.append((f"Graph: measurement -> cmd_vel wall latency, publish to publish, p50 / p99 ({lat['samples']} "
+                         f"samples, {lat['real_time_factor']:g}x lockstep, {scheduling})",
+                         f"{_fmt(lat['p50_ms'])} / {_fmt(lat['p99_ms'])} ms (arrival at the recorder: "
+                         f"{_fmt(arrival['p50_ms'])} / {_fmt(arrival['p99_ms'])} ms)",
+                         f"p99 <= {lat['target_p99_ms']:g} ms" if judged else "(stress run)",
+                         _met(lat["meets_target"]) if judged else ""))
+        if r.get("realtime_refusal") not in (None, "not requested"):
+            rows.append(("Graph latency under SCHED_FIFO", f"not run: {r['realtime_refusal']}", "", ""))
     r = results.get("transport")
     if r and "error" not in r:
         rows.append((f"rclpy round trip between two processes (the floor: 2 hops), p50 / p99 ({r['round_trips']} trips)",
