@@ -340,104 +340,94 @@ def test_particle_filter_rejects_malformed_measurements_and_filters_valid_ones(c
         probe.destroy_node()
 
 
-def test_particle_filter_waits_for_a_missing_command_then_uses_prepared_predictions(ctx):
+class FilterProbe(Node):
+    """Plays plant and controller for a particle_filter node; records (stamp, wall time) of its estimates."""
+
+    def __init__(self, ctx) -> None:
+        from geometry_msgs.msg import PoseWithCovarianceStamped
+
+        super().__init__("pf_probe", context=ctx)
+        self.arrivals: list[tuple[int, float]] = []
+        self.create_subscription(PoseWithCovarianceStamped, "selftrig/estimate",
+                                 lambda msg: self.arrivals.append((stamp_ns(msg.header.stamp), time.monotonic())), 10)
+        self.meas_pub = self.create_publisher(Vector3Stamped, "selftrig/measurement", 10)
+        self.ref_pub = self.create_publisher(TwistStamped, "selftrig/reference_measurement", 10)
+        self.cmd_pub = self.create_publisher(TwistStamped, "cmd_vel", 10)
+        self.schedule_pub = self.create_publisher(Header, "selftrig/next_transmission",
+                                                  topic_qos("selftrig/next_transmission"))
+        self.clock_pub = self.create_publisher(ClockMsg, "/clock", 10)
+
+    def matched(self) -> bool:
+        return all(p.get_subscription_count() for p in (self.meas_pub, self.ref_pub, self.cmd_pub, self.schedule_pub))
+
+    def transmit(self, t_ns: int, *, reference: bool = True) -> float:
+        """/clock, y_hat and (unless ``reference`` is False) w_hat_p at ``t_ns``; returns the wall time."""
+        self.clock_pub.publish(ClockMsg(clock=to_stamp(t_ns)))
+        msg = Vector3Stamped()
+        msg.header.stamp, msg.header.frame_id = to_stamp(t_ns), ROBOT_FRAME
+        msg.vector.x, msg.vector.y = 0.1, -0.2
+        self.meas_pub.publish(msg)
+        if reference:
+            self.ref_pub.publish(_twist(t_ns, REFERENCE_FRAME, 1.0, 1.0))
+        return time.monotonic()
+
+
+@pytest.fixture
+def filter_and_probe(ctx):
+    """A particle_filter (200 particles, command_wait 0.3 s) and its FilterProbe, matched, with a spin step."""
+    from selftrig_ros.nodes.particle_filter import ParticleFilterNode
+
+    pf = ParticleFilterNode(context=ctx, parameter_overrides=[Parameter("n_particles", value=200),
+                                                              Parameter("command_wait", value=0.3)])
+    probe = FilterProbe(ctx)
+    executor = _executor(ctx, pf, probe)
+    try:
+        wait_for(probe.matched, 10.0, step=_spin(executor), what="discovery")
+        yield pf, probe, _spin(executor)
+    finally:
+        executor.shutdown()
+        pf.destroy_node()
+        probe.destroy_node()
+
+
+def test_particle_filter_waits_for_a_missing_command_then_uses_prepared_predictions(filter_and_probe):
     """The command wait is a one-shot timer; a scheduled interval is predicted before its measurement."""
-    from geometry_msgs.msg import PoseWithCovarianceStamped
-
-    from selftrig_ros.nodes.particle_filter import ParticleFilterNode
-
-    pf = ParticleFilterNode(context=ctx, parameter_overrides=[Parameter("n_particles", value=200),
-                                                              Parameter("command_wait", value=0.3)])
-    probe = Node("pf_probe", context=ctx)
-    arrivals = []
-    probe.create_subscription(PoseWithCovarianceStamped, "selftrig/estimate",
-                              lambda msg: arrivals.append((stamp_ns(msg.header.stamp), time.monotonic())), 10)
-    meas_pub = probe.create_publisher(Vector3Stamped, "selftrig/measurement", 10)
-    ref_pub = probe.create_publisher(TwistStamped, "selftrig/reference_measurement", 10)
-    cmd_pub = probe.create_publisher(TwistStamped, "cmd_vel", 10)
-    schedule_pub = probe.create_publisher(Header, "selftrig/next_transmission", topic_qos("selftrig/next_transmission"))
-    clock = probe.create_publisher(ClockMsg, "/clock", 10)
-    executor = _executor(ctx, pf, probe)
-
-    def transmit(t_ns):
-        clock.publish(ClockMsg(clock=to_stamp(t_ns)))
-        msg = Vector3Stamped()
-        msg.header.stamp, msg.header.frame_id = to_stamp(t_ns), ROBOT_FRAME
-        msg.vector.x, msg.vector.y = 0.1, -0.2
-        meas_pub.publish(msg)
-        ref_pub.publish(_twist(t_ns, REFERENCE_FRAME, 1.0, 1.0))
-        return time.monotonic()
-
-    try:
-        wait_for(lambda: schedule_pub.get_subscription_count() and cmd_pub.get_subscription_count()
-                 and meas_pub.get_subscription_count(), 10.0, step=_spin(executor), what="discovery")
-        transmit(0)
-        wait_for(lambda: len(arrivals) == 1, 10.0, step=_spin(executor), what="the first estimate")
-        sent = transmit(500_000_000)  # no command answered t = 0
-        wait_for(lambda: len(arrivals) == 2, 10.0, step=_spin(executor), what="the estimate after the wait")
-        assert arrivals[1][0] == 500_000_000 and arrivals[1][1] - sent >= 0.3
-        assert pf.diagnostics.counters["missing_commands"] == 1
-        cmd_pub.publish(_twist(500_000_000, ROBOT_FRAME, 1.2, 0.9))
-        schedule_pub.publish(Header(stamp=to_stamp(900_000_000)))
-        wait_for(lambda: pf._prepared_for == 900_000_000, 10.0, step=_spin(executor), what="the prepared prediction")
-        transmit(900_000_000)
-        wait_for(lambda: len(arrivals) == 3, 10.0, step=_spin(executor), what="the scheduled estimate")
-        assert pf.diagnostics.status["prepared_predictions"] == "used 1, discarded 0"
-        assert pf.diagnostics.counters["missing_commands"] == 1
-    finally:
-        executor.shutdown()
-        pf.destroy_node()
-        probe.destroy_node()
+    pf, probe, spin = filter_and_probe
+    arrivals = probe.arrivals
+    probe.transmit(0)
+    wait_for(lambda: len(arrivals) == 1, 10.0, step=spin, what="the first estimate")
+    sent = probe.transmit(500_000_000)  # no command answered t = 0
+    wait_for(lambda: len(arrivals) == 2, 10.0, step=spin, what="the estimate after the wait")
+    assert arrivals[1][0] == 500_000_000 and arrivals[1][1] - sent >= 0.3
+    assert pf.diagnostics.counters["missing_commands"] == 1
+    probe.cmd_pub.publish(_twist(500_000_000, ROBOT_FRAME, 1.2, 0.9))
+    probe.schedule_pub.publish(Header(stamp=to_stamp(900_000_000)))
+    wait_for(lambda: pf._prepared_for == 900_000_000, 10.0, step=spin, what="the prepared prediction")
+    probe.transmit(900_000_000)
+    wait_for(lambda: len(arrivals) == 3, 10.0, step=spin, what="the scheduled estimate")
+    assert pf.diagnostics.status["prepared_predictions"] == "used 1, discarded 0"
+    assert pf.diagnostics.counters["missing_commands"] == 1
 
 
-def test_particle_filter_estimates_without_waiting_for_the_reference_measurement(ctx):
+def test_particle_filter_estimates_without_waiting_for_the_reference_measurement(filter_and_probe):
     """w_hat_p of t_i is for the next interval: the estimate of t_i does not wait for it."""
-    from geometry_msgs.msg import PoseWithCovarianceStamped
-
-    from selftrig_ros.nodes.particle_filter import ParticleFilterNode
-
-    pf = ParticleFilterNode(context=ctx, parameter_overrides=[Parameter("n_particles", value=200),
-                                                              Parameter("command_wait", value=0.3)])
-    probe = Node("pf_probe", context=ctx)
-    arrivals = []
-    probe.create_subscription(PoseWithCovarianceStamped, "selftrig/estimate",
-                              lambda msg: arrivals.append((stamp_ns(msg.header.stamp), time.monotonic())), 10)
-    meas_pub = probe.create_publisher(Vector3Stamped, "selftrig/measurement", 10)
-    ref_pub = probe.create_publisher(TwistStamped, "selftrig/reference_measurement", 10)
-    cmd_pub = probe.create_publisher(TwistStamped, "cmd_vel", 10)
-    clock = probe.create_publisher(ClockMsg, "/clock", 10)
-    executor = _executor(ctx, pf, probe)
-
-    def measure(t_ns):
-        clock.publish(ClockMsg(clock=to_stamp(t_ns)))
-        msg = Vector3Stamped()
-        msg.header.stamp, msg.header.frame_id = to_stamp(t_ns), ROBOT_FRAME
-        msg.vector.x, msg.vector.y = 0.1, -0.2
-        meas_pub.publish(msg)
-        return time.monotonic()
-
-    try:
-        wait_for(lambda: cmd_pub.get_subscription_count() and ref_pub.get_subscription_count()
-                 and meas_pub.get_subscription_count(), 10.0, step=_spin(executor), what="discovery")
-        measure(0)
-        wait_for(lambda: len(arrivals) == 1, 10.0, step=_spin(executor), what="the first estimate, before w_hat_p")
-        ref_pub.publish(_twist(0, REFERENCE_FRAME, 1.0, 1.0))
-        cmd_pub.publish(_twist(0, ROBOT_FRAME, 1.0, 0.5))
-        wait_for(lambda: pf._w_hat_prev is not None and pf._command[0] == 0, 10.0, step=_spin(executor),
-                 what="the inputs of the first interval")
-        sent = measure(500_000_000)
-        wait_for(lambda: len(arrivals) == 2, 10.0, step=_spin(executor), what="the second estimate")
-        assert arrivals[1][0] == 500_000_000 and arrivals[1][1] - sent < 0.3, "the estimate waited"
-        cmd_pub.publish(_twist(500_000_000, ROBOT_FRAME, 1.0, 0.5))
-        sent = measure(900_000_000)  # w_hat_p of t = 0.5 s never comes: wait, then use the last one
-        wait_for(lambda: len(arrivals) == 3, 10.0, step=_spin(executor), what="the third estimate")
-        assert arrivals[2][1] - sent >= 0.3
-        counters = pf.diagnostics.counters
-        assert counters["missing_references"] == 1 and "missing_commands" not in counters
-    finally:
-        executor.shutdown()
-        pf.destroy_node()
-        probe.destroy_node()
+    pf, probe, spin = filter_and_probe
+    arrivals = probe.arrivals
+    probe.transmit(0, reference=False)
+    wait_for(lambda: len(arrivals) == 1, 10.0, step=spin, what="the first estimate, before w_hat_p")
+    probe.ref_pub.publish(_twist(0, REFERENCE_FRAME, 1.0, 1.0))
+    probe.cmd_pub.publish(_twist(0, ROBOT_FRAME, 1.0, 0.5))
+    wait_for(lambda: pf._w_hat_prev is not None and pf._command[0] == 0, 10.0, step=spin,
+             what="the inputs of the first interval")
+    sent = probe.transmit(500_000_000, reference=False)
+    wait_for(lambda: len(arrivals) == 2, 10.0, step=spin, what="the second estimate")
+    assert arrivals[1][0] == 500_000_000 and arrivals[1][1] - sent < 0.3, "the estimate waited"
+    probe.cmd_pub.publish(_twist(500_000_000, ROBOT_FRAME, 1.0, 0.5))
+    sent = probe.transmit(900_000_000, reference=False)  # w_hat_p of t = 0.5 s never came: wait, use the last
+    wait_for(lambda: len(arrivals) == 3, 10.0, step=spin, what="the third estimate")
+    assert arrivals[2][1] - sent >= 0.3
+    counters = pf.diagnostics.counters
+    assert counters["missing_references"] == 1 and "missing_commands" not in counters
 
 
 # ------------------------------------------------------------------ trigger_controller

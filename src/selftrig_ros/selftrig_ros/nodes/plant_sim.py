@@ -76,8 +76,7 @@ from selftrig_ros.core.model import advance_pose, tracking_error
 from selftrig_ros.core.sensor import Sensor
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, ConfiguredNode,
                                        MessageGate, ParameterError, RunComplete, all_readers_matched, param,
-                                       pose_values,
-                                       quaternion_to_yaw, run_node, stamp_ns, to_stamp, topic_qos,
+                                       pose_values, quaternion_to_yaw, run_node, stamp_ns, to_stamp, topic_qos,
                                        twist_values, yaw_to_quaternion)
 
 LOST_TOPIC = "selftrig/transmission_lost"
@@ -210,11 +209,11 @@ class PlantSim(ConfiguredNode):
             self._watchdog_ns = None
             if stamp == self.last_tx_ns:
                 self._answer_cmd = True
-                self._end_wait()
         if self.watchdog_stopped:
             self.watchdog_stopped = False
             self.get_logger().info(f"command resumed at t = {self.t_ns / NS_PER_S:.3f} s")
         self.diagnostics.set_status("applied_command", f"v={self.u[0]:.4f} w={self.u[1]:.4f}")
+        self._end_wait()
 
     def _on_schedule(self, msg: Header) -> None:
         stamp = self._gate.accept("selftrig/next_transmission", msg, (), None, allow_future=True)
