@@ -431,14 +431,15 @@ class Diagnostics:
 # ------------------------------------------------------------------------------------ main loop
 
 
-def all_readers_matched(node: Node, publisher) -> bool:
-    """True when ``publisher`` has matched at least one reader and every reader discovered on its topic.
+def all_readers_matched(node: Node, publisher, *, at_least: int = 1) -> bool:
+    """True when ``publisher`` has matched every reader discovered on its topic, and at least ``at_least``.
 
     The graph (``count_subscribers``) learns of a reader before the writer has matched it, and a
     volatile writer does not deliver to a reader it has not matched yet: a node that starts
-    sending on the graph count alone can lose its first samples to a node that is up already.
+    sending on the graph count alone can lose its first samples to a node that is up already
+    (the filter its first measurement, the recorder the first poses).
     """
-    return publisher.get_subscription_count() >= max(1, node.count_subscribers(publisher.topic_name))
+    return publisher.get_subscription_count() >= max(at_least, node.count_subscribers(publisher.topic_name))
 
 
 def limit_torch_threads() -> None:

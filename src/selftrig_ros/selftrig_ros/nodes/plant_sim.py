@@ -21,8 +21,9 @@ reference sample, which publishes /clock at t_i so that the generator's sim-time
 Start-up handshake
 ------------------
 The clock is held at 0 until (a) a reference sample (reference/pose + reference/twist of the same
-stamp) arrived, (b) the selftrig/measurement and selftrig/reference_measurement writers have
-matched every subscriber the graph shows (at least one; nodes.common.all_readers_matched) and
+stamp) arrived, (b) every writer of the plant has matched every subscriber the graph shows on
+its topic (nodes.common.all_readers_matched), with at least one on selftrig/measurement and
+selftrig/reference_measurement, and
 (c) the controller published the initial latched schedule (selftrig/next_transmission, stamp 0):
 the controller sends it once its own inputs and outputs are matched, and (d) with
 ``wait_for_node`` set, a node of that name (the recorder, a test probe) has subscriptions. ``startup_timeout`` (wall)
@@ -295,8 +296,10 @@ class PlantSim(ConfiguredNode):
         missing = []
         if self._reference is None:
             missing.append("a reference sample")
-        for publisher in (self._meas_pub, self._ref_meas_pub):
-            if not all_readers_matched(self, publisher):
+        for publisher in (self._meas_pub, self._ref_meas_pub, self._clock_pub, self._robot_pub, self._lost_pub,
+                          self._truth_pub):
+            required = 1 if publisher in (self._meas_pub, self._ref_meas_pub) else 0
+            if not all_readers_matched(self, publisher, at_least=required):
                 missing.append(f"matched subscribers of {publisher.topic_name}")
         if self.config.wait_for_node and not self._node_subscribed(self.config.wait_for_node):
             missing.append(f"node {self.config.wait_for_node!r}")
