@@ -50,6 +50,11 @@ class Probe(Node):
             qos.depth = 1000  # also for the latched schedule: keep every sample, not only the last
             self.create_subscription(cls, topic, lambda msg, t=topic: self.on_message(t, msg), qos)
 
+    def matched_every_publisher(self) -> bool:
+        """Each observed topic has a publisher, and this node's reader has matched all of them."""
+        return all(sub.get_publisher_count() >= max(1, self.count_publishers(sub.topic_name))
+                   for sub in self.subscriptions if sub.topic_name.lstrip("/") in PROBE_TOPICS)
+
     def on_message(self, topic: str, msg) -> None:
         header = msg if isinstance(msg, Header) else msg.header
         self.stamps.setdefault(topic, []).append(stamp_ns(header.stamp))
@@ -75,7 +80,8 @@ def _run_graph(tmp_path, controller: dict, plant: dict | None = None, realtime_p
             graph.start()
             # The plant starts sim time once a node named graph_probe has subscriptions: create it
             # only when the observer sees a publisher on every topic it records, so it misses nothing.
-            wait_for(lambda: all(probe.count_publishers(topic) > 0 for topic in PROBE_TOPICS), timeout=60.0,
+            # Matched, not only discovered: a reader that has not matched a writer yet misses its samples.
+            wait_for(probe.matched_every_publisher, timeout=60.0,
                      step=lambda: executor.spin_once(timeout_sec=0.05), what="publishers of every observed topic")
             go_signal = Node("graph_probe", context=ctx)
             # The plant waits for this node to *have subscriptions* (like the recorder's).
