@@ -171,6 +171,26 @@ def test_realtime_priority_prefixes_only_the_path_nodes_and_is_range_checked(tmp
             Graph(domain_id=DOMAIN_ID, log_dir=tmp_path, realtime_priority=bad)
 
 
+def test_realtime_priority_is_refused_with_the_reason_when_not_permitted(tmp_path, monkeypatch):
+    import subprocess
+
+    from selftrig_ros import launcher
+
+    refused = subprocess.CompletedProcess(["chrt"], 1, "", "chrt: failed to set pid 0's policy: Operation not permitted")
+    monkeypatch.setattr(launcher.subprocess, "run", lambda *args, **kwargs: refused)
+    graph = Graph(domain_id=DOMAIN_ID, log_dir=tmp_path / "logs", realtime_priority=50)
+    with pytest.raises(launcher.LaunchError, match="Operation not permitted.*CAP_SYS_NICE"):
+        graph.start()
+    assert not graph.processes and not (tmp_path / "logs").exists(), "nothing may start when refused"
+
+    def missing(*args, **kwargs):
+        raise FileNotFoundError("chrt")
+
+    monkeypatch.setattr(launcher.subprocess, "run", missing)
+    with pytest.raises(launcher.LaunchError, match="needs chrt"):
+        graph.start()
+
+
 def test_graph_with_the_path_nodes_under_sched_fifo(tmp_path):
     from selftrig_ros.launcher import LaunchError
 
