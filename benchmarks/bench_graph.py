@@ -241,10 +241,10 @@ def latency_summary(rate: float, duration: float, record: dict, latencies: dict[
 
 def realtime_refusal(priority: int) -> str | None:
     """Why the graph cannot run its path nodes at SCHED_FIFO ``priority`` here (None: it can)."""
-    from selftrig_ros.launcher import Graph, LaunchError
+    from selftrig_ros.launcher import LaunchError, check_realtime
 
     try:
-        Graph(domain_id=DOMAIN_ID, log_dir=Path(tempfile.gettempdir()), realtime_priority=priority).check_realtime()
+        check_realtime(priority)
     except LaunchError as exc:
         return str(exc)
     return None

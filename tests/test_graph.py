@@ -21,7 +21,7 @@ from std_msgs.msg import Header  # noqa: E402
 
 from rosutil import REPO, executable, private_context, wait_for  # noqa: E402
 from selftrig_ros.launcher import Graph  # noqa: E402
-from selftrig_ros.nodes.common import NS_PER_S, stamp_ns, topic_qos  # noqa: E402
+from selftrig_ros.nodes.common import NS_PER_S, all_writers_matched, stamp_ns, topic_qos  # noqa: E402
 
 pytestmark = pytest.mark.graph
 
@@ -52,8 +52,8 @@ class Probe(Node):
 
     def matched_every_publisher(self) -> bool:
         """Each observed topic has a publisher, and this node's reader has matched all of them."""
-        return all(sub.get_publisher_count() >= max(1, self.count_publishers(sub.topic_name))
-                   for sub in self.subscriptions if sub.topic_name.lstrip("/") in PROBE_TOPICS)
+        return all(all_writers_matched(self, sub) for sub in self.subscriptions
+                   if sub.topic_name.lstrip("/") in PROBE_TOPICS)
 
     def on_message(self, topic: str, msg) -> None:
         header = msg if isinstance(msg, Header) else msg.header
@@ -192,10 +192,10 @@ def test_realtime_priority_is_refused_with_the_reason_when_not_permitted(tmp_pat
 
 
 def test_graph_with_the_path_nodes_under_sched_fifo(tmp_path):
-    from selftrig_ros.launcher import LaunchError
+    from selftrig_ros.launcher import LaunchError, check_realtime
 
     try:
-        Graph(domain_id=DOMAIN_ID, log_dir=tmp_path, realtime_priority=20).check_realtime()
+        check_realtime(20)
     except LaunchError as exc:
         pytest.skip(str(exc))
     result, probe, logs = _run_graph(tmp_path, {"policy": "tau_max", "tau_max": "mati"}, realtime_priority=20)

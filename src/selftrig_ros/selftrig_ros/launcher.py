@@ -3,7 +3,8 @@
 The same executables that ``ros2 run`` / ``ros2 launch`` would start (the colcon install's
 ``lib/selftrig_ros/<node>``) run with ``--ros-args --params-file <yaml> -p name:=value ...``.
 The run ends when plant_sim exits (it reaches ``duration``); the other nodes then get SIGINT,
-SIGTERM after ``stop_timeout`` and SIGKILL after another ``stop_timeout``. Any node that exits
+SIGTERM after ``stop_timeout``, SIGQUIT (stack dump to the node's log) after another and SIGKILL
+1 s later. Any node that exits
 non-zero or dies before the plant finished makes the run fail.
 
 With ``realtime_priority`` N > 0 the nodes on the measurement -> cmd_vel path
@@ -159,22 +160,9 @@ class Graph:
             command += ["-p", f"{key}:={format_parameter(value)}"]
         return command
 
-    def check_realtime(self) -> None:
-        """Raise LaunchError unless this process may start children under SCHED_FIFO."""
-        if not self.realtime_priority or not set(REALTIME_NODES) & set(self.nodes):
-            return
-        probe = ["chrt", "--fifo", str(self.realtime_priority), "true"]
-        try:
-            completed = subprocess.run(probe, capture_output=True, text=True, timeout=10)
-        except FileNotFoundError as exc:
-            raise LaunchError("realtime_priority needs chrt (util-linux), which is not installed") from exc
-        if completed.returncode != 0:
-            raise LaunchError(f"realtime_priority {self.realtime_priority}: `{' '.join(probe)}` failed "
-                              f"({completed.stderr.strip()}); SCHED_FIFO needs CAP_SYS_NICE or an rtprio "
-                              "limit (ulimit -r)")
-
     def start(self) -> None:
-        self.check_realtime()
+        if self.realtime_priority and set(REALTIME_NODES) & set(self.nodes):
+            check_realtime(self.realtime_priority)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         env = ros_environment(self.domain_id, self.install, self.log_dir)
         commands = {name: self.command(name) for name in self.nodes}  # all missing executables fail first
@@ -208,19 +196,36 @@ class Graph:
         return GraphResult(codes, plant_finished, time.monotonic() - self._started, self.log_dir, problems)
 
     def stop(self) -> None:
-        """SIGINT every running node, then SIGTERM, then SIGKILL, each after ``stop_timeout``."""
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        """SIGINT every running node, then SIGTERM, each for ``stop_timeout``; then SIGQUIT and SIGKILL.
+
+        A node still running after SIGTERM hangs outside its spin loop; SIGQUIT makes it write the
+        stack of every thread to its log (nodes.common.install_stop_signals) before SIGKILL.
+        """
+        for sig, timeout in ((signal.SIGINT, self.stop_timeout), (signal.SIGTERM, self.stop_timeout),
+                             (signal.SIGQUIT, 1.0), (signal.SIGKILL, self.stop_timeout)):
             running = [p.process for p in self.processes.values() if p.process.poll() is None]
             if not running:
                 return
             for process in running:
                 process.send_signal(sig)
-            deadline = time.monotonic() + self.stop_timeout
+            deadline = time.monotonic() + timeout
             for process in running:
                 try:
                     process.wait(timeout=max(deadline - time.monotonic(), 0.0))
                 except subprocess.TimeoutExpired:
                     pass
+
+
+def check_realtime(priority: int) -> None:
+    """Raise LaunchError unless this process may start children under SCHED_FIFO ``priority``."""
+    probe = ["chrt", "--fifo", str(priority), "true"]
+    try:
+        completed = subprocess.run(probe, capture_output=True, text=True, timeout=10)
+    except FileNotFoundError as exc:
+        raise LaunchError("realtime_priority needs chrt (util-linux), which is not installed") from exc
+    if completed.returncode != 0:
+        raise LaunchError(f"realtime_priority {priority}: `{' '.join(probe)}` failed ({completed.stderr.strip()}); "
+                          "SCHED_FIFO needs CAP_SYS_NICE or an rtprio limit (ulimit -r)")
 
 
 def run_graph(*, domain_id: int, log_dir: Path, timeout: float, **graph_kwargs) -> GraphResult:

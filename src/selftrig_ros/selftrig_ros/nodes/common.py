@@ -29,6 +29,7 @@ selftrig/reference_measurement: linear.x = v_r, angular.z = w_r).
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import math
 import signal
 import threading
@@ -442,6 +443,12 @@ def all_readers_matched(node: Node, publisher, *, at_least: int = 1) -> bool:
     return publisher.get_subscription_count() >= max(at_least, node.count_subscribers(publisher.topic_name))
 
 
+def all_writers_matched(node: Node, subscription) -> bool:
+    """The reader-side twin of :func:`all_readers_matched`: ``subscription`` has matched every writer
+    discovered on its topic, and at least one."""
+    return subscription.get_publisher_count() >= max(1, node.count_publishers(subscription.topic_name))
+
+
 def limit_torch_threads() -> None:
     """One intra-op thread: the machine is shared and the nodes' batches are small (DESIGN 1.4)."""
     import torch
@@ -474,7 +481,12 @@ def install_stop_signals() -> None:
     recorder's write callback, where it can cut an MCAP record in half (test_recorder once read
     back a truncated bag after a clean exit 0). A flag checked every :data:`SPIN_PERIOD` ends
     the node within 0.1 s, between callbacks.
+
+    SIGQUIT writes the stack of every thread to stderr (faulthandler, at C level, so it works
+    while the main thread is blocked in rcl or DDS): the launcher sends it to a node that did not
+    stop on SIGINT and SIGTERM, so its log shows where it hung.
     """
+    faulthandler.register(signal.SIGQUIT, all_threads=True)
     _STOP.clear()
     signal.signal(signal.SIGINT, _request_stop)
     signal.signal(signal.SIGTERM, _request_stop)

@@ -4,8 +4,10 @@ Start-up: builds the tau_max provider (core.taumax.make_tau_max) and the policy 
 call (:func:`build_policy`). ``policy:=adp`` with a missing or unreadable model file fails fast
 (exit 1) unless ``fallback:=tau_max``; then the node runs the tau_max policy and /diagnostics
 says so at level WARN (``status/policy``, ``status/fallback_reason``). Once its inputs
-(selftrig/estimate, selftrig/reference_measurement) have matched publishers and its outputs
-(cmd_vel, selftrig/next_transmission) have matched every discovered subscriber, it publishes the initial latched schedule (stamp 0):
+(selftrig/estimate, selftrig/reference_measurement) and outputs (cmd_vel,
+selftrig/next_transmission) have matched every endpoint the graph shows on their topics (at
+least one; nodes.common.all_writers_matched / all_readers_matched), it publishes the initial
+latched schedule (stamp 0):
 the plant's start signal.
 
 Per transmission t_i: the estimate (stamp t_i) is paired with the reference measurement of the
@@ -34,8 +36,8 @@ from selftrig_ros.core.errors import ModelFileError
 from selftrig_ros.core.paths import default_models_dir
 from selftrig_ros.core.policies import held_input, make_policy
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, ConfiguredNode, MessageGate,
-                                       ParameterError, all_readers_matched, param, pose_values, quaternion_to_yaw,
-                                       run_node, to_stamp, topic_qos, twist_values)
+                                       ParameterError, all_readers_matched, all_writers_matched, param,
+                                       pose_values, quaternion_to_yaw, run_node, to_stamp, topic_qos, twist_values)
 
 LOST_TOPIC = "selftrig/transmission_lost"
 DEFAULT_MODEL_FILE = "value_net.pt"
@@ -162,7 +164,7 @@ class TriggerController(ConfiguredNode):
         self._last_decided = -1
 
     def _announce_when_ready(self) -> None:
-        ready = (all(subscription.get_publisher_count() > 0 for subscription in self._inputs)
+        ready = (all(all_writers_matched(self, subscription) for subscription in self._inputs)
                  and all_readers_matched(self, self._cmd_pub) and all_readers_matched(self, self._schedule_pub))
         if ready:
             self._ready_timer.cancel()
