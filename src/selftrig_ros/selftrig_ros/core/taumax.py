@@ -33,10 +33,13 @@ stored at a node is robust over its *dual cell* (the node +- half a grid spacing
 w_hat, clipped to the box) and over v_p in the set above: :func:`cell_parameter_samples`
 returns 3 values per axis (ends and midpoint), 27 parameter points per node.
 
-Runtime lookup: for w_hat inside a grid rectangle, tau_max = the minimum over its four
-corner nodes. The nearest corner's dual cell contains w_hat and its certificate covers every
-tau up to its own value, which is >= the minimum, so the lookup never exceeds a bound whose
-certificate covers w_hat. Outside the grid (beyond a 1e-9 tolerance) the providers raise
+Runtime lookup: tau_max(w_hat) = the bound of the node whose dual cell contains w_hat (the
+nearest node along each axis; on a cell boundary, where two dual cells meet, either node's
+certificate covers w_hat and the lower-index one is used). That is as tight as the
+certificates allow: the certificate of that node is robust over the whole cell, so it covers
+w_hat for every tau up to its own value. (An earlier lookup took the minimum over the four
+corners of the enclosing rectangle, which is also certified but gave, e.g., 0.669 s instead
+of 0.834 s at w_hat = (1, 1).) Outside the grid (beyond a 1e-9 tolerance) the providers raise
 :class:`InvalidInputError` naming the row: no certificate exists there, and clipping silently
 would hand out an unproven bound.
 
@@ -105,6 +108,9 @@ DEFAULT_GRID_SHAPE = (12, 12)
 DEFAULT_CONSTANT_TAU_MAX = 0.3
 SAMPLES_PER_AXIS = 3
 GRID_TOLERANCE = 1e-9
+NODE_LOOKUP = "dual_cell_node"
+"""How a node table is read between nodes (in every card: a model trained on bounds read
+another way refuses to load)."""
 _INPUT_MATRIX = np.array([[-1.0, 0.0], [0.0, 0.0], [0.0, -1.0]])
 
 
@@ -334,17 +340,16 @@ def constant_interval_limit(
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class _NodeTable:
-    """tau_max at grid nodes; lookup = min over the 4 corners of the enclosing rectangle."""
+    """tau_max at grid nodes; lookup = the bound of the node whose dual cell holds w_hat."""
 
     v_axis: np.ndarray
     w_axis: np.ndarray
     values: np.ndarray
 
     @functools.cached_property
-    def _cell_minimum(self) -> np.ndarray:
-        """(V-1, W-1) minimum of tau_max over the 4 corners of every grid cell."""
-        values = self.values
-        return np.minimum(np.minimum(values[:-1, :-1], values[1:, :-1]), np.minimum(values[:-1, 1:], values[1:, 1:]))
+    def _cell_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Inner dual-cell edges along each axis: the midpoints between neighbouring nodes."""
+        return 0.5 * (self.v_axis[1:] + self.v_axis[:-1]), 0.5 * (self.w_axis[1:] + self.w_axis[:-1])
 
     @functools.cached_property
     def _accepted_box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -363,10 +368,9 @@ class _NodeTable:
                 f"v_r in [{self.v_axis[0]}, {self.v_axis[-1]}], w_r in [{self.w_axis[0]}, {self.w_axis[-1]}]: "
                 "no certified bound there"
             )
-        # Integer min/max instead of np.clip: several microseconds less on one row.
-        i_v = np.minimum(np.maximum(np.searchsorted(self.v_axis, w_hat[:, 0], side="right") - 1, 0), self.v_axis.size - 2)
-        i_w = np.minimum(np.maximum(np.searchsorted(self.w_axis, w_hat[:, 1], side="right") - 1, 0), self.w_axis.size - 2)
-        return self._cell_minimum[i_v, i_w]
+        v_edges, w_edges = self._cell_edges
+        # side="left": a point on an edge belongs to the lower node, whose cell is closed there.
+        return self.values[np.searchsorted(v_edges, w_hat[:, 0]), np.searchsorted(w_edges, w_hat[:, 1])]
 
 
 # --------------------------------------------------------------------------------------------
@@ -525,6 +529,7 @@ class MatiTauMax:
             "name": self.name,
             "parameters": {"grid_shape": list(self.grid_shape), "tau_min": self.problem.tau_min,
                            "e_w_half_width": list(self.problem.noise.e_w_half_width)},
+            "lookup": NODE_LOOKUP,
         }
 
 
@@ -619,6 +624,7 @@ class LmiTauMax:
             # The name, not the path: a model trained in the checkout must load from an install.
             "table_file": self.table_path.name,
             "sha256": self.sha256,
+            "lookup": NODE_LOOKUP,
         }
 
 
