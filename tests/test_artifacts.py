@@ -164,22 +164,34 @@ def test_wrong_cost_parameters(saved):
     path, _ = saved
     problem = ProblemConfig().to_dict()
     problem["cost"]["sampling_cost"] = 20.0
-    with pytest.raises(ModelFileError, match=r"problem\.cost\.sampling_cost.*20\.0.*15\.0"):
+    with pytest.raises(ModelFileError, match=r"problem\.cost\.sampling_cost: card 15\.0, expected 20\.0"):
         load_checkpoint(path, expected={"problem": problem})
 
 
 def test_wrong_provider_checksum(saved):
     path, _ = saved
-    with pytest.raises(ModelFileError, match=r"tau_max\.table_sha256.*cdcd.*abab"):
+    with pytest.raises(ModelFileError, match=r"tau_max\.table_sha256: card 'abab.*expected 'cdcd"):
         load_checkpoint(path, expected={"tau_max": {"kind": "lmi", "table_sha256": "cd" * 32}})
 
 
 def test_wrong_approximator_config_and_missing_key(saved):
     path, _ = saved
-    with pytest.raises(ModelFileError, match=r"approximator\.hidden.*100.*16"):
+    with pytest.raises(ModelFileError, match=r"approximator\.hidden: card 16, expected 100"):
         load_checkpoint(path, expected={"approximator": {"kind": "mlp", "hidden": 100}})
-    with pytest.raises(ModelFileError, match=r"git_commit.*<missing>"):
+    with pytest.raises(ModelFileError, match=r"git_commit: card <missing>, expected 'abc'"):
         load_checkpoint(path, expected={"git_commit": "abc"})
+
+
+def test_ignored_card_paths_are_not_compared(saved):
+    path, _ = saved
+    problem = ProblemConfig().to_dict()
+    problem["cost"]["sampling_cost"] = 0.01
+    load_checkpoint(path, expected={"problem": problem}, ignore={"problem.cost.sampling_cost"})
+    with pytest.raises(ModelFileError, match=r"problem\.cost\.sampling_cost: card 15\.0, expected 0\.01"):
+        load_checkpoint(path, expected={"problem": problem}, ignore={"problem.cost.gamma"})
+    # A card that lacks the key (e.g. holds a range instead) passes as well.
+    load_checkpoint(path, expected={"problem": {"cost": {"sampling_cost_x": 1.0}}},
+                    ignore={"problem.cost.sampling_cost_x"})
 
 
 def test_card_and_checkpoint_must_agree(saved):

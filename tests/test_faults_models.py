@@ -100,7 +100,7 @@ REASONS = {
     "missing": "does not exist",
     "truncated": "not a loadable selftrig_ros checkpoint",
     "wrong_shapes": "shape",
-    "wrong_cost": "'problem.cost.sampling_cost': expected 15.0, file has 20.0",
+    "wrong_cost": "problem.cost.sampling_cost: card 20.0, expected 15.0",
     "malicious_pickle": "weights_only",
     "malicious_torch": "weights_only",
 }

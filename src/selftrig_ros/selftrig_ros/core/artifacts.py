@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 import torch
@@ -144,22 +144,40 @@ def _read_card(path: Path) -> dict:
     return card
 
 
-def _first_mismatch(expected: Any, actual: Any, where: str) -> tuple[str, Any, Any] | None:
-    """First (dotted key, expected, actual) where ``expected`` is not contained in ``actual``."""
+_MISSING = "<missing>"
+
+
+def _first_mismatch(expected: Any, actual: Any, where: str,
+                    ignore: frozenset[str] = frozenset()) -> tuple[str, Any, Any] | None:
+    """First (dotted key, expected, actual) where ``expected`` is not contained in ``actual``.
+
+    Keys in ``ignore`` (dotted paths such as ``problem.cost.sampling_cost``) are skipped, whether
+    the card lacks them or holds another value.
+    """
+    if where in ignore:
+        return None
     if isinstance(expected, dict):
         if not isinstance(actual, dict):
             return where, expected, actual
         for key, value in expected.items():
+            path = f"{where}.{key}".lstrip(".")
+            if path in ignore:
+                continue
             if key not in actual:
-                return f"{where}.{key}".lstrip("."), value, "<missing>"
-            found = _first_mismatch(value, actual[key], f"{where}.{key}".lstrip("."))
+                return path, value, _MISSING
+            found = _first_mismatch(value, actual[key], path, ignore)
             if found:
                 return found
         return None
     return None if expected == actual else (where, expected, actual)
 
 
-def load_checkpoint(path: Path, *, expected: Mapping | None = None) -> tuple[ValueApproximator, dict]:
+def _shown(value: Any) -> str:
+    return value if value is _MISSING else repr(value)
+
+
+def load_checkpoint(path: Path, *, expected: Mapping | None = None,
+                    ignore: Iterable[str] = ()) -> tuple[ValueApproximator, dict]:
     """Load a checkpoint written by :func:`save_checkpoint` and its model card.
 
     Parameters
@@ -171,6 +189,8 @@ def load_checkpoint(path: Path, *, expected: Mapping | None = None) -> tuple[Val
         provider.describe(), "approximator": {"kind": "mlp", "hidden": 100}}``. Nested mappings
         are compared key by key (only the keys given); ``approximator`` is compared with the
         checkpoint's config. Tuples and numpy scalars compare as their JSON forms.
+    ignore : dotted card paths not compared, e.g. ``{"problem.cost.sampling_cost"}`` for a
+        network conditioned on the sampling cost (its card holds a range instead).
 
     Returns
     -------
@@ -183,7 +203,8 @@ def load_checkpoint(path: Path, *, expected: Mapping | None = None) -> tuple[Val
         Missing, truncated or foreign file; an unpickling that would need code beyond plain
         data (refused by ``weights_only=True``); missing or invalid card; card and checkpoint
         disagreeing; parameter keys or shapes not matching the config; or the first key where
-        ``expected`` differs, named with both values.
+        ``expected`` differs, named with both values (``problem.cost.sampling_cost: card 15.0,
+        expected 0.01``).
     """
     path = Path(path)
     payload = _read_payload(path)
@@ -194,11 +215,11 @@ def load_checkpoint(path: Path, *, expected: Mapping | None = None) -> tuple[Val
                              f"but {path} holds {config}")
     if expected is not None:
         wanted = _canonical(dict(expected), "expected")
-        mismatch = _first_mismatch(wanted, card, "")
+        mismatch = _first_mismatch(wanted, card, "", frozenset(ignore))
         if mismatch:
             key, want, have = mismatch
-            raise ModelFileError(f"{path} does not match the expected configuration at {key!r}: "
-                                 f"expected {want!r}, file has {have!r}")
+            raise ModelFileError(f"{path} was made for another configuration: {key}: card {_shown(have)}, "
+                                 f"expected {_shown(want)}")
     try:
         domain = from_mapping(Domain, config.get("domain"))
         # rng only seeds the initial weights, which the saved state replaces.

@@ -2,7 +2,9 @@
 
 Every block is a frozen dataclass with keyword-only construction, validated in
 ``__post_init__``; :func:`from_mapping` builds one from a plain mapping (YAML, JSON, ROS
-parameters) and rejects unknown keys by name.
+parameters) and rejects unknown keys by name. The tau_max provider is part of the problem
+(:class:`TauMaxSpec`, text form ``lmi | mati | constant:VALUE``, parsed by
+:func:`parse_tau_max_spec` only). Problem YAML files and presets: core.problem.load_problem.
 """
 
 from __future__ import annotations
@@ -115,18 +117,105 @@ class Domain:
         _interval("w_r_range", self.w_r_range)
 
 
+TAU_MAX_NAMES = ("lmi", "mati", "constant")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TauMaxSpec:
+    """Which stabilising bound tau_max(w_hat) the problem uses (core.taumax).
+
+    ``name`` is ``lmi`` (the default), ``mati`` or ``constant``; only ``constant`` takes a
+    ``value`` [s] (finite, > 0; ProblemConfig also requires >= tau_min). Text form:
+    ``lmi | mati | constant:VALUE`` (:func:`parse_tau_max_spec`, :meth:`text`).
+    """
+
+    name: str = "lmi"
+    value: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.name not in TAU_MAX_NAMES:
+            raise ConfigError(f"tau_max must be one of lmi, mati, constant:VALUE, got {self.name!r}")
+        if self.name == "constant":
+            if isinstance(self.value, bool) or not isinstance(self.value, (int, float)) \
+                    or not math.isfinite(self.value) or self.value <= 0:
+                raise ConfigError(f"tau_max constant needs a finite value > 0 [s] (constant:VALUE), got {self.value!r}")
+            object.__setattr__(self, "value", float(self.value))
+        elif self.value is not None:
+            raise ConfigError(f"tau_max {self.name!r} takes no value (only constant:VALUE does), got {self.value!r}")
+
+    def text(self) -> str:
+        """The text form, e.g. ``lmi`` or ``constant:0.5``."""
+        return self.name if self.value is None else f"{self.name}:{self.value:g}"
+
+    def provider_spec(self) -> str | dict:
+        """What core.taumax.make_tau_max takes: the name, or ``{"name": "constant", "value": v}``."""
+        return self.name if self.value is None else {"name": self.name, "value": self.value}
+
+    @classmethod
+    def coerce(cls, value: Any) -> "TauMaxSpec":
+        """A spec from its text form, a mapping ``{name, value}`` or a TauMaxSpec."""
+        if isinstance(value, TauMaxSpec):
+            return value
+        if isinstance(value, str):
+            return parse_tau_max_spec(value)
+        if isinstance(value, Mapping):
+            unknown = sorted(set(value) - {"name", "value"}, key=str)
+            if unknown:
+                raise ConfigError(f"unknown tau_max keys: {', '.join(map(str, unknown))} (known: name, value)")
+            return cls(name=value.get("name", "lmi"), value=value.get("value"))
+        raise ConfigTypeError(f"tau_max must be 'lmi', 'mati', 'constant:VALUE' or a mapping, got {value!r}")
+
+
+def parse_tau_max_spec(text: str) -> TauMaxSpec:
+    """The one parser of the text form ``lmi | mati | constant:VALUE``.
+
+    Raises
+    ------
+    ConfigError
+        Naming the text, for an unknown name, a missing or non-numeric constant value, or a
+        value after lmi/mati.
+    """
+    if not isinstance(text, str):
+        raise ConfigTypeError(f"tau_max must be a string lmi | mati | constant:VALUE, got {text!r}")
+    name, colon, value = text.strip().partition(":")
+    name, value = name.strip(), value.strip()
+    if name not in TAU_MAX_NAMES:
+        raise ConfigError(f"tau_max must be lmi, mati or constant:VALUE, got {text!r}")
+    if name != "constant":
+        if colon:
+            raise ConfigError(f"tau_max {text!r}: only constant takes a value (constant:VALUE)")
+        return TauMaxSpec(name=name)
+    if not value:
+        raise ConfigError(f"tau_max {text!r}: constant needs a value, e.g. constant:0.5")
+    try:
+        number = float(value)
+    except ValueError:
+        raise ConfigError(f"tau_max {text!r}: the constant value {value!r} is not a number") from None
+    if not math.isfinite(number) or number <= 0:
+        raise ConfigError(f"tau_max {text!r}: the constant value must be finite and > 0, got {value!r}")
+    return TauMaxSpec(name="constant", value=number)
+
+
 @dataclass(frozen=True, kw_only=True)
 class ProblemConfig:
-    """Everything that defines the optimal self-triggering problem."""
+    """Everything that defines the optimal self-triggering problem.
+
+    ``ProblemConfig()`` is the paper's case study (= the ``paper`` preset,
+    src/selftrig_ros/config/problems/paper.yaml).
+    """
 
     gains: Gains = field(default_factory=Gains)
     cost: CostParams = field(default_factory=CostParams)
     noise: NoiseModel = field(default_factory=NoiseModel)
     domain: Domain = field(default_factory=Domain)
     tau_min: float = 0.01
+    tau_max: TauMaxSpec = field(default_factory=TauMaxSpec)
 
     def __post_init__(self) -> None:
         _positive("tau_min", self.tau_min)
+        object.__setattr__(self, "tau_max", TauMaxSpec.coerce(self.tau_max))
+        if self.tau_max.value is not None and self.tau_max.value < self.tau_min:
+            raise ConfigError(f"tau_max {self.tau_max.text()} is below tau_min {self.tau_min!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -157,7 +246,8 @@ def from_mapping(cls: type[T], mapping: Mapping[str, Any] | None) -> T:
         if default is dataclasses.MISSING:
             default = fields[key].default_factory()  # type: ignore[misc]
         if dataclasses.is_dataclass(default):
-            kwargs[key] = from_mapping(type(default), value)
+            coerce = getattr(type(default), "coerce", None)
+            kwargs[key] = coerce(value) if coerce is not None else from_mapping(type(default), value)
         elif isinstance(default, tuple):
             if not isinstance(value, (list, tuple)):
                 raise ConfigTypeError(f"{cls.__name__}.{key} must be a list, got {value!r}")

@@ -1,4 +1,4 @@
-"""Where shipped artifacts (value networks, tau_max tables, model cards) are found."""
+"""Where shipped artifacts (value networks, tau_max tables, model cards, problem presets) are found."""
 
 from __future__ import annotations
 
@@ -6,6 +6,11 @@ import os
 from pathlib import Path
 
 MODELS_ENV = "SELFTRIG_MODELS_DIR"
+VALUE_NET_FILE = "value_net.pt"
+"""File name of the shipped full-state value network in the models directory (card: value_net.json)."""
+PROBLEMS_SUBDIR = ("config", "problems")
+"""Problem presets (<name>.yaml) below the package: src/selftrig_ros/config/problems in the
+checkout, share/selftrig_ros/config/problems in an install."""
 
 
 def default_models_dir() -> Path:
@@ -20,6 +25,25 @@ def default_models_dir() -> Path:
         return checkout
     for parent in here.parents:
         share = parent / "share" / "selftrig_ros" / "models"
+        if share.is_dir():
+            return share
+    return checkout
+
+
+def default_value_net_path() -> Path:
+    """<models dir>/value_net.pt (see :func:`default_models_dir`)."""
+    return default_models_dir() / VALUE_NET_FILE
+
+
+def default_problems_dir() -> Path:
+    """The problem presets: the source checkout's src/selftrig_ros/config/problems, else the
+    install's share/selftrig_ros/config/problems (found from this file's install location)."""
+    here = Path(__file__).resolve()
+    checkout = here.parents[2].joinpath(*PROBLEMS_SUBDIR)  # src/selftrig_ros/selftrig_ros/core/paths.py
+    if checkout.is_dir():
+        return checkout
+    for parent in here.parents:
+        share = parent.joinpath("share", "selftrig_ros", *PROBLEMS_SUBDIR)
         if share.is_dir():
             return share
     return checkout
