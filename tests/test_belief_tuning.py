@@ -49,7 +49,9 @@ def test_stopping_rule_counts_consecutive_simulations():
 
 def test_cli_finetune_quick_writes_a_second_artifact_with_its_card(tmp_path):
     trained = base_network()
-    card = model_card(problem=PROBLEM, tau_max=TAU_MAX, config=BASE, result=trained)
+    # The card records the problem with the tau_max it was trained with (constant:0.5).
+    card = model_card(problem=dataclasses.replace(PROBLEM, tau_max="constant:0.5"), tau_max=TAU_MAX, config=BASE,
+                      result=trained)
     save_checkpoint(tmp_path / "value_net.pt", trained.approximator, card)
     run = subprocess.run([sys.executable, "-m", "selftrig_ros.cli", "finetune", "--quick", "--base",
                           str(tmp_path / "value_net.pt"), "--out", str(tmp_path), "--tau-max", "constant:0.5"],

@@ -181,9 +181,10 @@ def test_evaluate_cli_includes_adp_when_a_model_is_given(tmp_path, capsys):
     from selftrig_ros.core.value_iteration import expected_card
 
     approximator = make_approximator({"kind": "mlp", "hidden": 8}, domain=PROBLEM.domain, rng=np.random.default_rng(0))
-    provider = make_tau_max({"name": "constant", "value": 0.3}, PROBLEM)
+    problem = dataclasses.replace(PROBLEM, tau_max="constant:0.3")  # the card records the problem's tau_max too
+    provider = make_tau_max({"name": "constant", "value": 0.3}, problem)
     model = tmp_path / "net.pt"
-    save_checkpoint(model, approximator, expected_card(PROBLEM, provider))
+    save_checkpoint(model, approximator, expected_card(problem, provider))
     target = tmp_path / "adp.json"
     code = main(["evaluate", "--episodes", "2", "--policies", "adp,periodic", "--periods", "0.1,0.3",
                  "--model", str(model), "--json", str(target), *CLI_FAST])

@@ -14,6 +14,8 @@ import json
 import os
 from pathlib import Path
 
+from selftrig_ros.cli.options import add_problem_arguments, problem_argv
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("demo", help="the case study through the node graph: bag, report, figures",
@@ -23,12 +25,16 @@ def register(subparsers) -> None:
     parser.add_argument("--rate", type=float, default=4.0, help="real-time factor (default 4)")
     parser.add_argument("--duration", type=float, default=12.0, help="sim seconds (default 12: the case study)")
     parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "17")))
+    add_problem_arguments(parser)  # handed to `selftrig graph` (the nodes) and `selftrig figures`
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from selftrig_ros.cli import main
+    from selftrig_ros.cli.options import problem_from_args
     from selftrig_ros.core.reference import ReferenceSchedule
+
+    problem_from_args(args)  # a bad --config/--set is refused before anything runs
 
     run_dir = args.out / f"demo-{datetime.datetime.now():%Y%m%d-%H%M%S}"
     if run_dir.exists():
@@ -37,10 +43,12 @@ def run(args: argparse.Namespace) -> int:
     bag = run_dir / "bag"
     steps = [
         ("graph", ["graph", "--duration", str(args.duration), "--rate", str(args.rate), "--policy", args.policy,
-                   "--record", str(bag), "--domain-id", str(args.domain_id), "--log-dir", str(run_dir / "logs")]),
+                   "--record", str(bag), "--domain-id", str(args.domain_id), "--log-dir", str(run_dir / "logs"),
+                   *problem_argv(args)]),
         ("report", ["report", str(bag), "--json", str(run_dir / "report.json"), "--plot", str(run_dir / "triggering.png"),
-                    "--segments", *[str(t) for t in ReferenceSchedule.case_study().starts[1:]]]),
-        ("figures", ["figures", "--out", str(run_dir / "figures")]),
+                    "--segments", *[str(t) for t in ReferenceSchedule.case_study().starts[1:]],
+                    *problem_argv(args, tau_max=False)]),
+        ("figures", ["figures", "--out", str(run_dir / "figures"), *problem_argv(args)]),
     ]
     codes = {}
     for name, argv in steps:

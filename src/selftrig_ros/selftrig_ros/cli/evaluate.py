@@ -21,11 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
+from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
 from selftrig_ros.core.errors import ConfigError
+from selftrig_ros.core.paths import VALUE_NET_FILE
 
 DEFAULT_POLICIES = "adp,tau_max,periodic,event"
 DEFAULT_PERIODS = "0.1,0.2,0.3,0.5"
-DEFAULT_MODEL_NAME = "value_net.pt"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -43,13 +44,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--long-horizon", action="store_true",
                         help="run 60 s episodes (approximates the infinite-horizon cost; see the tail estimate)")
     parser.add_argument("--model", type=Path, default=None, metavar="PATH",
-                        help=f"value function checkpoint for adp/rollout (default <models>/{DEFAULT_MODEL_NAME})")
-    parser.add_argument("--tau-max", default="lmi", metavar="SPEC",
-                        help="tau_max provider: lmi | mati | constant | constant:VALUE (default lmi)")
+                        help=f"value function checkpoint for adp/rollout (default <models>/{VALUE_NET_FILE})")
     parser.add_argument("--seed", default="0", metavar="N", help="base seed (default 0)")
     parser.add_argument("--drop", default="0", metavar="P", help="transmission loss probability in [0, 1) (default 0)")
     parser.add_argument("--particles", default=None, metavar="N", help="particle count of the filter (default 1000)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_problem_arguments(parser)
     parser.set_defaults(func=run)
 
 
@@ -71,15 +71,6 @@ def _number(option: str, text: str) -> float:
     if not math.isfinite(value):
         raise ConfigError(f"{option} must be finite, got {text!r}")
     return value
-
-
-def _tau_max_spec(text: str):
-    name, _, value = text.partition(":")
-    if name == "constant" and value:
-        return {"name": "constant", "value": _number("--tau-max constant:VALUE", value)}
-    if value:
-        raise ConfigError(f"--tau-max takes lmi, mati, constant or constant:VALUE, got {text!r}")
-    return name
 
 
 def _policy_names(text: str) -> list[str]:
@@ -105,34 +96,13 @@ def _periods(text: str) -> list[float]:
     return periods
 
 
-def _load_value_function(path: Path | None, problem, tau_max):
-    """(value_fn, path) or (None, note) when the default model file does not exist.
-
-    An explicit ``--model`` that is missing or was trained for another problem or tau_max is an
-    error (core.value_iteration.load_value_function checks the model card).
-    """
-    from selftrig_ros.core.paths import default_models_dir
-
-    explicit = path is not None
-    path = path if explicit else default_models_dir() / DEFAULT_MODEL_NAME
-    if not explicit and not path.is_file():
-        return None, f"no value function at {path} (train one or pass --model PATH)"
-    import torch
-
-    from selftrig_ros.core.value_iteration import load_value_function
-
-    torch.set_num_threads(1)  # one state per decision: threads only add overhead (and the machine is shared)
-    approximator, _card = load_value_function(path, problem=problem, tau_max=tau_max)
-    return approximator.predict, str(path)
-
-
 def run(args: argparse.Namespace) -> int:
-    from selftrig_ros.core.config import ProblemConfig
     from selftrig_ros.core.evaluation import INITIAL_MODES, evaluate
+    from selftrig_ros.core.models import load_value_network_if_present
     from selftrig_ros.core.particle_filter import FilterSettings
     from selftrig_ros.core.policies import make_policy
+    from selftrig_ros.core.problem import build_tau_max
     from selftrig_ros.core.simulation import EpisodeConfig
-    from selftrig_ros.core.taumax import make_tau_max
 
     episodes = _integer("--episodes", args.episodes, 1)
     seed = _integer("--seed", args.seed, 0)
@@ -145,20 +115,20 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("give --horizon S or --long-horizon, not both")
     names = _policy_names(args.policies)
     periods = _periods(args.periods) if "periodic" in names else []
-    tau_max_spec = _tau_max_spec(args.tau_max)
+    problem = problem_from_args(args)
 
-    problem = ProblemConfig()
     config_options = {"drop_probability": drop}
     if args.horizon is not None:
         config_options["horizon"] = _number("--horizon", args.horizon)
     if args.particles is not None:
         config_options["filter"] = FilterSettings(n_particles=_integer("--particles", args.particles, 2))
     config = EpisodeConfig(**config_options)
-    tau_max = make_tau_max(tau_max_spec, problem)
+    tau_max = build_tau_max(problem)
 
     value_fn, skipped = None, None
     if {"adp", "rollout"} & set(names):
-        value_fn, where = _load_value_function(args.model, problem, tau_max)
+        value, where = load_value_network_if_present(args.model, problem, tau_max)
+        value_fn = None if value is None else value.predict
         if value_fn is None:
             skipped = where
             names = [name for name in names if name not in ("adp", "rollout")]

@@ -18,7 +18,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
 from selftrig_ros.core.errors import ConfigError
+from selftrig_ros.core.paths import VALUE_NET_FILE
 
 DEFAULT_DETAIL = (8.0, 11.0)  # the second reference switch (8.8 s) and the response to it
 
@@ -27,26 +29,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("figures", help="write the paper's Fig. 3 / Fig. 4 and a filter figure as PNGs")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing)")
     parser.add_argument("--model", type=Path, default=None, metavar="PATH",
-                        help="value network checkpoint (default <models>/value_net.pt)")
+                        help=f"value network checkpoint (default <models>/{VALUE_NET_FILE})")
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="episode seed (default 0)")
     parser.add_argument("--detail", type=float, nargs=2, default=DEFAULT_DETAIL, metavar=("T0", "T1"),
                         help=f"window [s] of Fig. 4(c) (default {DEFAULT_DETAIL[0]:g} {DEFAULT_DETAIL[1]:g})")
+    add_problem_arguments(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from selftrig_ros import plots
-    from selftrig_ros.cli.evaluate import _load_value_function
-    from selftrig_ros.core.config import ProblemConfig
+    from selftrig_ros.core.models import load_value_network_if_present
     from selftrig_ros.core.policies import make_policy
+    from selftrig_ros.core.problem import build_tau_max
     from selftrig_ros.core.simulation import EpisodeConfig, simulate_episode
-    from selftrig_ros.core.taumax import make_tau_max
 
     if args.seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {args.seed}")
-    problem = ProblemConfig()
-    tau_max = make_tau_max("lmi", problem)
-    value_fn, where = _load_value_function(args.model, problem, tau_max)
+    problem = problem_from_args(args)
+    tau_max = build_tau_max(problem)
+    value, where = load_value_network_if_present(args.model, problem, tau_max)
+    value_fn = None if value is None else value.predict
     if value_fn is None:
         print(f"note: {where}; simulating the tau_max policy instead and skipping fig3_value.png", file=sys.stderr)
         policy = make_policy("tau_max", problem=problem, tau_max=tau_max)

@@ -6,45 +6,46 @@ import argparse
 import json
 from pathlib import Path
 
+from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
+from selftrig_ros.core.paths import VALUE_NET_FILE
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("finetune", help="fine-tune the value network with the particle filter in the loop",
-                                   description="Writes models/value_net_belief.pt and its card from models/value_net.pt.")
-    parser.add_argument("--base", type=Path, default=None, help="full-state network (default: models/value_net.pt)")
+                                   description=f"Writes models/value_net_belief.pt and its card from models/{VALUE_NET_FILE}.")
+    parser.add_argument("--base", type=Path, default=None, help=f"full-state network (default: models/{VALUE_NET_FILE})")
     parser.add_argument("--out", type=Path, default=None, help="output directory (default: the models directory)")
     parser.add_argument("--name", default="value_net_belief")
-    parser.add_argument("--tau-max", default="lmi")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-episodes", type=int, default=None)
     parser.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not converged)")
     parser.add_argument("--force", action="store_true", help="overwrite an existing network")
+    add_problem_arguments(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    import torch
     from tqdm import tqdm
 
-    from selftrig_ros.cli.train import parse_tau_max
     from selftrig_ros.core.artifacts import save_checkpoint
     from selftrig_ros.core.belief_tuning import BeliefTuningConfig, fine_tune_belief
-    from selftrig_ros.core.config import ProblemConfig
+    from selftrig_ros.core.models import load_value_network
     from selftrig_ros.core.particle_filter import FilterSettings
-    from selftrig_ros.core.paths import default_models_dir
-    from selftrig_ros.core.taumax import file_sha256, make_tau_max
-    from selftrig_ros.core.value_iteration import jsonable, load_value_function
+    from selftrig_ros.core.paths import default_models_dir, default_value_net_path
+    from selftrig_ros.core.problem import build_tau_max
+    from selftrig_ros.core.taumax import file_sha256
+    from selftrig_ros.core.value_iteration import jsonable
 
-    torch.set_num_threads(1)
-    base = args.base or default_models_dir() / "value_net.pt"
+    problem = problem_from_args(args)
+    base = args.base or default_value_net_path()
     out = args.out or default_models_dir()
     network = out / f"{args.name}.pt"
     if network.exists() and not args.force:
         raise FileExistsError(f"{network} exists; pass --force to overwrite it")
-    problem = ProblemConfig()
-    tau_max = make_tau_max(parse_tau_max(args.tau_max), problem)
-    value, base_card = load_value_function(base, problem=problem, tau_max=tau_max)
+    tau_max = build_tau_max(problem)
+    value, base_card = load_value_network(base, problem, tau_max)
     config = BeliefTuningConfig(seed=args.seed)
     if args.quick:
         episode = dataclasses.replace(config.episode, horizon=3.0, filter=FilterSettings(n_particles=200))

@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from selftrig_ros.cli.options import add_problem_arguments, problem_overrides
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("graph", help="run the node graph (plant, reference, filter, controller)")
@@ -14,8 +16,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="real-time factor: sim seconds per wall second (default: the parameter file's)")
     parser.add_argument("--policy", default=None, choices=("adp", "tau_max", "periodic", "event"),
                         help="triggering policy (default: the parameter file's)")
-    parser.add_argument("--tau-max", dest="tau_max", default=None, choices=("lmi", "mati", "constant"),
-                        help="tau_max provider of the controller (default: the parameter file's)")
     parser.add_argument("--fallback", default=None, choices=("none", "tau_max"),
                         help="what the controller runs when the adp model is unusable")
     parser.add_argument("--record", type=Path, default=None, metavar="DIR",
@@ -31,7 +31,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "(default 0: normal scheduling)")
     parser.add_argument("--timeout", type=float, default=None, metavar="S",
                         help="wall seconds before the run is aborted (default: 60 + 3 x duration / rate)")
+    add_problem_arguments(parser, default=None)
     parser.set_defaults(func=run)
+
+
+def problem_parameters(args: argparse.Namespace, log_dir: Path) -> dict[str, dict]:
+    """Node overrides that hand the problem of --config/--set/--tau-max to the graph ({} when none is given).
+
+    The resolved problem is written to LOG_DIR/problem.yaml and passed as the ``problem``
+    parameter of particle_filter and trigger_controller (which refuse explicit parameters that
+    disagree with it); plant_sim, which has no ``problem`` parameter, gets the measurement noise
+    box ``nu_half_width`` of the problem.
+    """
+    from selftrig_ros.core.problem import DEFAULT_PROBLEM, dump_problem, load_problem
+
+    overrides = problem_overrides(args)
+    if args.config is None and not overrides:
+        return {}
+    problem = load_problem(args.config or DEFAULT_PROBLEM, overrides)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    path = (log_dir / "problem.yaml").resolve()
+    path.write_text(f"# selftrig graph: --config {args.config or DEFAULT_PROBLEM} "
+                    f"{' '.join('--set ' + o for o in overrides)}\n{dump_problem(problem)}")
+    return {"plant_sim": {"nu_half_width": list(problem.noise.nu_half_width)},
+            "particle_filter": {"problem": str(path)}, "trigger_controller": {"problem": str(path)}}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,10 +71,11 @@ def run(args: argparse.Namespace) -> int:
     plant = {"duration": float(args.duration)}
     if args.rate is not None:
         plant["real_time_factor"] = float(args.rate)
-    controller = {key: value for key, value in (("policy", args.policy), ("fallback", args.fallback),
-                                                              ("tau_max", args.tau_max))
+    controller = {key: value for key, value in (("policy", args.policy), ("fallback", args.fallback))
                   if value is not None}
     overrides = {"plant_sim": plant, "trigger_controller": controller}
+    for node, values in problem_parameters(args, args.log_dir).items():
+        overrides.setdefault(node, {}).update(values)
     nodes = GRAPH_NODES
     if args.record is not None:
         if args.record.exists():

@@ -7,6 +7,9 @@ import dataclasses
 import json
 from pathlib import Path
 
+from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
+from selftrig_ros.core.paths import VALUE_NET_FILE
+
 
 def _floats(text: str, count: int, name: str) -> tuple:
     parts = text.split(",")
@@ -20,41 +23,33 @@ def register(subparsers) -> None:
                                    description="Value iteration on a fine (x1, x2, x3) grid for one constant reference, "
                                                "then the relative excess cost of the tau_max and ADP policies.")
     parser.add_argument("--segment", default="1,1", help="transmitted reference V,W of the segment (default: 1,1)")
-    parser.add_argument("--model", type=Path, default=None, help="value network (default: models/value_net.pt)")
-    parser.add_argument("--tau-max", default="lmi", help="tau_max provider: lmi | mati | constant:VALUE")
+    parser.add_argument("--model", type=Path, default=None, help=f"value network (default: models/{VALUE_NET_FILE})")
     parser.add_argument("--grid", default="41,41,32", help="nodes along x1,x2,x3 (default: 41,41,32)")
     parser.add_argument("--box", type=float, default=8.0, help="half width of the x1, x2 box [m] (default: 8)")
     parser.add_argument("--tol", type=float, default=1e-3, help="stop when sup |M V - V| < TOL (default: 1e-3)")
     parser.add_argument("--box-check", default=None,
                         help="comma-separated smaller box half widths solved at the same spacing (sensitivity)")
     parser.add_argument("--json", type=Path, default=None, help="write the full report here")
+    add_problem_arguments(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
-    import torch
     from tqdm import tqdm
 
-    from selftrig_ros.cli.train import parse_tau_max
     from selftrig_ros.core import reference_optimum as ro
-    from selftrig_ros.core.config import ProblemConfig
-    from selftrig_ros.core.paths import default_models_dir
-    from selftrig_ros.core.taumax import make_tau_max
-    from selftrig_ros.core.value_iteration import load_value_function
+    from selftrig_ros.core.models import limit_torch_threads, load_value_network_if_present
+    from selftrig_ros.core.problem import build_tau_max
 
-    torch.set_num_threads(1)
+    problem = problem_from_args(args)
+    limit_torch_threads()
     segment = np.asarray(_floats(args.segment, 2, "segment"))
     shape = tuple(int(v) for v in _floats(args.grid, 3, "grid"))
     spec = ro.GridSpec(shape=shape, half_width=args.box)
-    problem = ProblemConfig()
-    tau_max = make_tau_max(parse_tau_max(args.tau_max), problem)
-    model_path = args.model or default_models_dir() / "value_net.pt"
-    value_net = None
-    if model_path.exists():
-        value_net = load_value_function(model_path, problem=problem, tau_max=tau_max)[0].predict
-    elif args.model is not None:
-        raise FileNotFoundError(f"--model {model_path} does not exist")
+    tau_max = build_tau_max(problem)
+    value, model_path = load_value_network_if_present(args.model, problem, tau_max)
+    value_net = None if value is None else value.predict
 
     with tqdm(desc="backups", unit="backup") as bar:
         def progress(iteration: int, residual: float) -> None:
@@ -72,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         "minimiser_miss_history": solution.extra["minimiser_miss_history"],
         "settings": dataclasses.asdict(solution.settings),
     }
-    report["model"] = str(model_path) if value_net is not None else None
+    report["model"] = model_path if value_net is not None else None
     if args.box_check:
         widths = [float(w) for w in args.box_check.split(",")] + [spec.half_width]
         report["box_sensitivity"] = ro.box_sensitivity(problem, tau_max, segment, spec, widths, states, args.tol)
@@ -91,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{name:<8} {100 * excess['mean']:>14.4f} {100 * excess['max']:>13.4f} "
               f"{100 * entry['relative_excess_all_nodes']['max']:>16.4f} {entry['tau_over_tau_max']['mean']:>17.3f}")
     if value_net is None:
-        print(f"network comparison skipped: no value network at {model_path}")
+        print(f"network comparison skipped: {model_path}")
     else:
         gap = report["value_gap"]
         adp = report["policies"]["adp"]["relative_excess"]["max"]

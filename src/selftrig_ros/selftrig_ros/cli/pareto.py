@@ -15,6 +15,7 @@ import json
 import sys
 from pathlib import Path
 
+from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
 from selftrig_ros.core.errors import ConfigError
 
 
@@ -40,17 +41,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="evaluation and training seed (default 0)")
     parser.add_argument("--out", type=Path, default=Path("."), metavar="DIR", help="directory of pareto.png (default .)")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="points JSON (default DIR/pareto.json)")
+    add_problem_arguments(parser)  # the sweep replaces cost.sampling_cost by each --s-values entry
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
     from tqdm import tqdm
 
     from selftrig_ros import plots
-    from selftrig_ros.core.config import ProblemConfig
+    from selftrig_ros.core.models import limit_torch_threads
     from selftrig_ros.core.pareto import QUICK_TRAINING, ParetoConfig, pareto_sweep
-    from selftrig_ros.core.taumax import make_tau_max
+    from selftrig_ros.core.problem import build_tau_max
 
     if args.seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {args.seed}")
@@ -58,9 +59,9 @@ def run(args: argparse.Namespace) -> int:
     config = ParetoConfig(s_values=_list("--s-values", args.s_values), periods=_list("--periods", args.periods),
                           event_sigmas=_list("--sigmas", args.sigmas), episodes=args.episodes, seed=args.seed,
                           training=training)
-    torch.set_num_threads(1)
-    problem = ProblemConfig()
-    tau_max = make_tau_max("lmi", problem)
+    problem = problem_from_args(args)
+    limit_torch_threads()
+    tau_max = build_tau_max(problem)
     bar = tqdm(total=len(config.s_values) * training.max_steps, desc="training", unit="step")
 
     def progress(s_value: float, step: int, change: float, loss: float) -> None:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
 from selftrig_ros.core.errors import BagFileError, ConfigError
 
 
@@ -31,11 +32,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the numbers as JSON")
     parser.add_argument("--plot", type=Path, metavar="PNG", help="draw the Fig.-4-style figure")
     parser.add_argument("--cost-json", type=Path, metavar="FILE",
-                        help="CostParams overrides as a JSON mapping (q, r, sampling_cost, gamma, discounting)")
+                        help="CostParams overrides as a JSON mapping (q, r, sampling_cost, gamma, discounting), "
+                             "applied over the problem's cost")
     parser.add_argument("--segment-jump", type=float, default=0.0, metavar="D",
                         help="mark reference/twist changes larger than D (m/s or rad/s, max over v, w)")
     parser.add_argument("--segments", type=float, nargs="*", metavar="T",
                         help="explicit segment switch times [s] instead of detecting them")
+    add_problem_arguments(parser, tau_max=False)  # the realized cost uses the problem's cost block
     parser.set_defaults(func=run)
 
 
@@ -152,22 +155,26 @@ def segment_switches(series: BagSeries, jump: float) -> np.ndarray:
     return series.reference_twist_t[1:][change > jump]
 
 
-def load_cost(path: Path | None):
+def load_cost(path: Path | None, base=None):
+    """The cost weights: ``base`` (default: the paper's CostParams) with the --cost-json overrides of ``path``."""
     from selftrig_ros.core.config import CostParams, from_mapping
 
+    base = CostParams() if base is None else base
     if path is None:
-        return CostParams()
+        return base
     try:
         mapping = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise ConfigError(f"--cost-json {str(path)!r} is not valid JSON: {exc}") from None
-    return from_mapping(CostParams, mapping)
+    if not isinstance(mapping, dict):
+        return from_mapping(CostParams, mapping)  # refused with the type named
+    return from_mapping(CostParams, {**dataclasses.asdict(base), **mapping})
 
 
 def run(args: argparse.Namespace) -> int:
     from selftrig_ros.core.realized_cost import hold_last, realized_cost
 
-    cost = load_cost(args.cost_json)
+    cost = load_cost(args.cost_json, problem_from_args(args).cost)
     series = read_series(args.bag)
     times, errors = tracking_errors(series)
     inputs = hold_last(series.cmd_t, series.cmd, times, [0.0, 0.0])

@@ -7,53 +7,47 @@ import dataclasses
 import json
 from pathlib import Path
 
+from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
+from selftrig_ros.core.paths import VALUE_NET_FILE
+
+DEFAULT_NAME = Path(VALUE_NET_FILE).stem
+
 QUICK_BUDGET = {"batch_size": 64, "max_steps": 30, "probe_states": 200, "properties_every": 10, "checkpoint_every": 10}
 
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("train", help="train the value network (approximate value iteration)",
-                                   description="Regenerate models/value_net.pt and its JSON card from scratch.")
+                                   description=f"Regenerate models/{VALUE_NET_FILE} and its JSON card from scratch, "
+                                               "for the problem of --config/--set (the card records it).")
     parser.add_argument("--out", type=Path, default=None, help="output directory (default: the models directory)")
-    parser.add_argument("--name", default="value_net", help="file stem of the network and card (default: value_net)")
+    parser.add_argument("--name", default=DEFAULT_NAME, help=f"file stem of the network and card (default: {DEFAULT_NAME})")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--approximator", choices=("mlp", "rbf", "grid"), default="mlp")
-    parser.add_argument("--tau-max", default="lmi", help="tau_max provider: lmi | mati | constant:VALUE")
     parser.add_argument("--max-steps", type=int, default=None)
     parser.add_argument("--batch-size", type=int, default=None)
     parser.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not converged)")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/NAME.training.pt")
     parser.add_argument("--force", action="store_true", help="overwrite an existing network")
+    add_problem_arguments(parser)
     parser.set_defaults(func=run)
 
 
-def parse_tau_max(spec: str):
-    name, _, value = spec.partition(":")
-    if name == "constant":
-        if not value:
-            raise ValueError("--tau-max constant needs a value, e.g. constant:0.5")
-        return {"name": "constant", "value": float(value)}
-    if value:
-        raise ValueError(f"--tau-max {spec!r}: only 'constant' takes a value")
-    return name
-
-
 def run(args: argparse.Namespace) -> int:
-    import torch
     from tqdm import tqdm
 
     from selftrig_ros.core.artifacts import save_checkpoint
-    from selftrig_ros.core.config import ProblemConfig
+    from selftrig_ros.core.models import limit_torch_threads
     from selftrig_ros.core.paths import default_models_dir
-    from selftrig_ros.core.taumax import make_tau_max
+    from selftrig_ros.core.problem import build_tau_max
     from selftrig_ros.core.value_iteration import TrainingConfig, model_card, train_value_function
 
-    torch.set_num_threads(1)
+    problem = problem_from_args(args)
+    limit_torch_threads()
     out = args.out or default_models_dir()
     network = out / f"{args.name}.pt"
     if network.exists() and not (args.force or args.resume):
         raise FileExistsError(f"{network} exists; pass --force to overwrite it")
-    problem = ProblemConfig()
-    tau_max = make_tau_max(parse_tau_max(args.tau_max), problem)
+    tau_max = build_tau_max(problem)
     overrides = dict(QUICK_BUDGET) if args.quick else {}
     for key in ("max_steps", "batch_size"):
         if getattr(args, key) is not None:

@@ -15,7 +15,8 @@ from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ModelFileError
 from selftrig_ros.core.paths import VALUE_NET_FILE, default_value_net_path
 
-__all__ = ["VALUE_NET_FILE", "default_value_net_path", "limit_torch_threads", "load_value_network"]
+__all__ = ["VALUE_NET_FILE", "default_value_net_path", "limit_torch_threads", "load_value_network",
+           "load_value_network_if_present"]
 
 
 def limit_torch_threads() -> None:
@@ -63,3 +64,15 @@ def load_value_network(path: Path | None, problem: ProblemConfig, tau_max=None, 
     inner, card = load_checkpoint(path, expected=expected_card(problem, tau_max), ignore=ignore)
     operator = BellmanOperator(problem=problem, tau_max=tau_max)
     return with_baseline(inner, card.get("value_baseline", "none"), operator), card
+
+
+def load_value_network_if_present(path: Path | None, problem: ProblemConfig, tau_max=None):
+    """(approximator, path text), or (None, note) when ``path`` is None and the default file is absent.
+
+    An explicit ``path`` that is missing or bad is an error, like :func:`load_value_network`;
+    only the *default* network may be absent (commands then run without it and say so).
+    """
+    if path is None and not default_value_net_path().is_file():
+        return None, f"no value function at {default_value_net_path()} (train one or pass --model PATH)"
+    approximator, _card = load_value_network(path, problem, tau_max)
+    return approximator, str(default_value_net_path() if path is None else path)

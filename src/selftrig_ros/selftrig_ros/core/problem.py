@@ -87,7 +87,10 @@ def parse_override(text: str) -> tuple[tuple[str, ...], Any]:
     path = tuple(part.strip() for part in key.split("."))
     _check_key(path, key)
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
+        if path == ("tau_max",) and not raw.strip().startswith("{"):
+            value = raw.strip() or None  # the text form, as is: "constant: 0.5" is not a YAML mapping here
+        else:
+            value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError:
         raise ConfigError(f"override {key}: value {raw!r} is not valid YAML") from None
     if value is None:
@@ -171,6 +174,16 @@ def load_problem(source: str | Path | Mapping | ProblemConfig | None = DEFAULT_P
     return problem
 
 
+def dump_problem(problem: ProblemConfig) -> str:
+    """``problem`` as a problem YAML file (every field; ``load_problem`` of it gives ``problem`` back)."""
+    import yaml
+
+    mapping = _as_mapping(problem)
+    mapping["tau_max"] = problem.tau_max.text() if problem.tau_max.value is None else \
+        f"constant:{problem.tau_max.value!r}"
+    return yaml.safe_dump(mapping, sort_keys=False, default_flow_style=None)
+
+
 def split_overrides(text: str) -> list[str]:
     """``"cost.sampling_cost=5; tau_max=mati"`` -> the two overrides (the nodes' ``problem_set`` form)."""
     return [part.strip() for part in str(text).split(";") if part.strip()]
@@ -252,5 +265,5 @@ def _hint(name: str, value: Any) -> str:
 
 
 __all__ = ["DEFAULT_PROBLEM", "NODE_PARAMETERS", "TauMaxSpec", "apply_override", "build_tau_max",
-           "check_node_parameters", "field_value", "load_problem", "parse_override", "preset_names",
+           "check_node_parameters", "dump_problem", "field_value", "load_problem", "parse_override", "preset_names",
            "problem_file", "read_problem_mapping", "split_overrides"]
