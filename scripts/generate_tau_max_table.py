@@ -14,6 +14,12 @@ pairs with numpy (generalised eigenvalues) and add the worst violators until non
 The bisection starts from [tau_min, constant-interval limit], since Phi must be Schur at every
 certified tau. cvxpy is only needed here; the runtime reads the table with numpy.
 
+Since every node's P is robust over the node's whole dual cell, the runtime reads the bound of
+the node whose dual cell holds w_hat (``taumax.NODE_LOOKUP``); tests/test_taumax.py re-verifies P
+at random w_hat inside the cells. The run time grows with the number of nodes (12 x 12: about
+510 s on one core of the 2-core development machine, so 24 x 24 about 4 times that); try finer
+grids into a scratch directory (``--models-dir /tmp/tau24 --grid 24 24``), not into models/.
+
 Usage: .venv/bin/python scripts/generate_tau_max_table.py [--models-dir models] [--grid 12 12]
 """
 

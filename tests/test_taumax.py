@@ -38,15 +38,52 @@ def node_limits():
     return taumax.constant_interval_limit(taumax.grid_parameter_samples(v_axis, w_axis, PROBLEM), PROBLEM.gains, PROBLEM.tau_min)
 
 
-def e_w_vertex_parameters(w_hat: np.ndarray) -> np.ndarray:
-    """(v_hat, w_hat_r, v_p) at the e_w box vertices, true speed clipped to the true-reference box.
+def true_speed_parameters(w_hat: np.ndarray) -> np.ndarray:
+    """(N, 3, 3): for each row of (N, 2) w_hat, the points (v_hat, w_hat_r, v_p) with v_p at the
+    low end, middle and high end of its true-speed interval (e_w box clipped to the true-reference
+    box).
 
     The angular component of e_w does not enter the linear part (module docstring; the Jacobian
-    test checks it), so the 4 vertices give 2 distinct rows.
+    test checks it), so v_p is the only uncertain parameter at a given w_hat.
     """
+    w_hat = np.atleast_2d(np.asarray(w_hat, dtype=np.float64))
     a_v = PROBLEM.noise.e_w_half_width[0]
     v_lo, v_hi = PROBLEM.domain.v_r_range
-    return np.array([(w_hat[0], w_hat[1], np.clip(w_hat[0] - e_v, v_lo + a_v, v_hi - a_v)) for e_v in (-a_v, a_v)])
+    low, high = (np.clip(w_hat[:, 0] + e_v, v_lo + a_v, v_hi - a_v) for e_v in (-a_v, a_v))
+    v_true = low[:, None] + (high - low)[:, None] * np.array([0.0, 0.5, 1.0])
+    return np.stack(np.broadcast_arrays(w_hat[:, :1], w_hat[:, 1:], v_true), axis=-1)
+
+
+def e_w_vertex_parameters(w_hat: np.ndarray) -> np.ndarray:
+    """(2, 3) (v_hat, w_hat_r, v_p) at the e_w box vertices (the 4 vertices give 2 distinct rows)."""
+    return true_speed_parameters(w_hat)[0, [0, 2]]
+
+
+def contraction_excess(phi: np.ndarray, p_matrices: np.ndarray, taus: np.ndarray, rate: float) -> np.ndarray:
+    """Largest eigenvalue of Phi' P Phi - (1 - rate tau) P over the parameter points.
+
+    phi : (sets, S, M, 3, 3) transitions at the taus, (M,) or (sets, M); p_matrices : (sets, 3, 3).
+    Returns (sets, M); < 0 where P certifies the decay factor (1 - rate tau) at all S points.
+    """
+    p_b = p_matrices[:, None, None]
+    factor = (1.0 - rate * np.asarray(taus))[..., None, :, None, None]
+    excess = np.swapaxes(phi, -1, -2) @ p_b @ phi - factor * p_b
+    return np.linalg.eigvalsh(excess)[..., -1].max(axis=1)
+
+
+def nearest_node(axis: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Index of the node nearest to each value (its dual cell), ties to the lower index.
+
+    A tie is a distance within 1e-12 of the smallest: on a cell boundary the two distances differ
+    by rounding only.
+    """
+    distance = np.abs(values[:, None] - axis[None, :])
+    return np.argmax(distance <= distance.min(axis=1, keepdims=True) + 1e-12, axis=1)
+
+
+def dual_cell_edges(axis: np.ndarray) -> np.ndarray:
+    """Inner dual-cell boundaries: the midpoints between neighbouring nodes."""
+    return 0.5 * (axis[1:] + axis[:-1])
 
 
 # ------------------------------------------------------------------------------------------
@@ -212,15 +249,11 @@ def test_shipped_certificates_hold_up_to_each_node_bound(lmi):
     taus = PROBLEM.tau_min + step * np.arange(count)
     phi = taumax.uniform_transitions(parameters.reshape(-1, 3), PROBLEM.gains, PROBLEM.tau_min, step, count)
     phi = phi.reshape(parameters.shape[:2] + (count, 3, 3))
-    p_b = p_matrices[:, None, None]
-    decrease = np.swapaxes(phi, -1, -2) @ p_b @ phi - p_b
-    worst = np.linalg.eigvalsh(decrease)[..., -1].max(axis=1)  # (nodes, count)
-    assert np.all(worst[taus[None, :] <= tau_max[:, None]] < 0)
+    certified = taus[None, :] <= tau_max[:, None]
+    assert np.all(contraction_excess(phi, p_matrices, taus, 0.0)[certified] < 0)
     # the certified decay (1 - rate tau / 2) holds as well
     decay_rate = float(lmi.settings["decay_rate"])
-    decayed = decrease + 0.5 * decay_rate * taus[None, None, :, None, None] * p_b
-    worst_decay = np.linalg.eigvalsh(decayed)[..., -1].max(axis=1)
-    assert np.all(worst_decay[taus[None, :] <= tau_max[:, None]] < 0)
+    assert np.all(contraction_excess(phi, p_matrices, taus, 0.5 * decay_rate)[certified] < 0)
     # exactly at tau_max
     phi_end = np.array([taumax.transitions(parameters[j], PROBLEM.gains, tau_max[j:j + 1])[:, 0]
                         for j in range(tau_max.size)])
@@ -242,23 +275,76 @@ def test_certificate_fails_clearly_beyond_the_constant_interval_limit(lmi, node_
 # Lookup
 
 
-def test_lookup_is_conservative_between_grid_points(lmi, mati):
-    rng = np.random.default_rng(7)
-    w_hat = np.column_stack([rng.uniform(*PROBLEM.domain.v_r_range, 2000), rng.uniform(*PROBLEM.domain.w_r_range, 2000)])
+def random_w_hat(count: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.column_stack([rng.uniform(*PROBLEM.domain.v_r_range, count), rng.uniform(*PROBLEM.domain.w_r_range, count)])
+
+
+def test_lookup_reads_the_node_whose_dual_cell_holds_w_hat(lmi, mati, node_limits):
+    w_hat = random_w_hat(2000, 7)
+    v_axis, w_axis = taumax.reference_grid(PROBLEM.domain)
+    i_v, i_w = nearest_node(v_axis, w_hat[:, 0]), nearest_node(w_axis, w_hat[:, 1])
+    # the nearest node's dual cell holds w_hat
+    assert np.all(np.abs(w_hat[:, 0] - v_axis[i_v]) <= 0.5 * (v_axis[1] - v_axis[0]) + 1e-12)
+    assert np.all(np.abs(w_hat[:, 1] - w_axis[i_w]) <= 0.5 * (w_axis[1] - w_axis[0]) + 1e-12)
     for provider in (lmi, mati):
-        v_axis, w_axis = taumax.reference_grid(PROBLEM.domain)
         values = provider(w_hat)
         assert values.shape == (2000,)
-        i_v = np.searchsorted(v_axis, w_hat[:, 0]) - 1
-        i_w = np.searchsorted(w_axis, w_hat[:, 1]) - 1
-        nodes = provider.node_values
-        for d_v in (0, 1):
-            for d_w in (0, 1):
-                assert np.all(values <= nodes[i_v + d_v, i_w + d_w])
+        np.testing.assert_array_equal(values, provider.node_values[i_v, i_w])
         assert np.all(values >= PROBLEM.tau_min)
-        # exactly at a node, the value never exceeds the node's own bound
-        node = np.array([[v_axis[4], w_axis[9]]])
-        assert provider(node)[0] <= nodes[4, 9]
+        assert np.all(values < node_limits[i_v, i_w])  # below the cell's constant-interval limit
+        # exactly at a node: the node's own bound
+        assert provider(np.array([v_axis[4], w_axis[9]]))[0] == provider.node_values[4, 9]
+
+
+def test_lookup_on_a_dual_cell_boundary_uses_the_lower_index_node(lmi, mati):
+    v_axis, w_axis = taumax.reference_grid(PROBLEM.domain)
+    v_edges, w_edges = dual_cell_edges(v_axis), dual_cell_edges(w_axis)
+    rows = [(v_edges[3], w_axis[6], 3, 6),  # between nodes (3, 6) and (4, 6)
+            (v_axis[2], w_edges[8], 2, 8),  # between (2, 8) and (2, 9)
+            (v_edges[7], w_edges[0], 7, 0),  # where the cells of (7..8, 0..1) meet
+            (v_axis[-1], w_axis[0], 11, 0)]  # a box corner: the corner node
+    w_hat = np.array([row[:2] for row in rows])
+    expected = tuple(np.array([row[2:] for row in rows]).T)
+    for provider in (lmi, mati):
+        np.testing.assert_array_equal(provider(w_hat), provider.node_values[expected])
+        # just past an edge: the upper node
+        np.testing.assert_array_equal(provider(np.array([[v_edges[3] + 1e-9, w_axis[6]]])), provider.node_values[4, 6])
+    # and the test means something: the two nodes sharing each edge differ
+    assert lmi.node_values[3, 6] != lmi.node_values[4, 6] and lmi.node_values[2, 8] != lmi.node_values[2, 9]
+
+
+def test_lmi_lookup_is_certified_at_w_hat_itself(lmi):
+    """The safety property of the lookup: the certificate P of the node it reads satisfies
+    Phi_p(tau)' P Phi_p(tau) < (1 - rate tau / 2) P (the acceptance of the certificate tests) at
+    p = (v_hat, w_hat_r, v_p) of w_hat itself, v_p at both ends and the middle of its true-speed
+    interval, for every tau up to the returned bound: random w_hat inside the dual cells and w_hat
+    on the cell boundaries (read from the lower node), not only the 27 points P was built on."""
+    v_axis, w_axis = lmi.settings["v_axis"], lmi.settings["w_axis"]
+    v_edges, w_edges = dual_cell_edges(v_axis), dual_cell_edges(w_axis)
+    rng = np.random.default_rng(19)
+    on_v_edge = np.column_stack([rng.choice(v_edges, 40), rng.uniform(*PROBLEM.domain.w_r_range, 40)])
+    on_w_edge = np.column_stack([rng.uniform(*PROBLEM.domain.v_r_range, 40), rng.choice(w_edges, 40)])
+    meeting = np.column_stack([rng.choice(v_edges, 20), rng.choice(w_edges, 20)])
+    w_hat = np.vstack([random_w_hat(250, 11), on_v_edge, on_w_edge, meeting])
+    bounds = lmi(w_hat)
+    i_v, i_w = nearest_node(v_axis, w_hat[:, 0]), nearest_node(w_axis, w_hat[:, 1])
+    np.testing.assert_array_equal(bounds, lmi.node_values[i_v, i_w])  # the lookup read that node
+    p_matrices = lmi.certificates[i_v, i_w]
+    parameters = true_speed_parameters(w_hat)  # (N, 3, 3)
+
+    step = 0.0037  # incommensurate with the generation grid, as in the node test above
+    count = int((bounds.max() - PROBLEM.tau_min) / step) + 1
+    taus = PROBLEM.tau_min + step * np.arange(count)
+    phi = taumax.uniform_transitions(parameters.reshape(-1, 3), PROBLEM.gains, PROBLEM.tau_min, step, count)
+    phi = phi.reshape(parameters.shape[:2] + (count, 3, 3))
+    rate = 0.5 * float(lmi.settings["decay_rate"])
+    excess = contraction_excess(phi, p_matrices, taus, rate)
+    assert np.all(excess[taus[None, :] <= bounds[:, None]] < 0)
+    # exactly at the returned bound
+    phi_end = taumax.zoh_transition(*taumax._loop_matrices(parameters.reshape(-1, 3), PROBLEM.gains), np.repeat(bounds, 3))
+    phi_end = phi_end.reshape(parameters.shape[:2] + (1, 3, 3))
+    assert np.all(contraction_excess(phi_end, p_matrices, bounds[:, None], rate) < 0)
 
 
 def test_lookup_outside_the_grid_raises_naming_the_row(lmi, mati):
@@ -266,7 +352,10 @@ def test_lookup_outside_the_grid_raises_naming_the_row(lmi, mati):
     for provider in (lmi, mati):
         with pytest.raises(InvalidInputError, match=r"row 1 = \[2\.5, 1\.0\]"):
             provider(w_hat)
+        with pytest.raises(InvalidInputError, match=r"row 2 .*outside the tau_max grid"):
+            provider(np.array([[1.0, 1.0], [0.2, -0.2], [1.0, -0.2 - 1e-6]]))
     assert lmi(np.array([2.4, 2.4])).shape == (1,)  # the box edge is inside
+    np.testing.assert_array_equal(lmi(np.array([2.4 + 1e-10, -0.2 - 1e-10])), lmi.node_values[-1, 0])  # tolerance
 
 
 # ------------------------------------------------------------------------------------------

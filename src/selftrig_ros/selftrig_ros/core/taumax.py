@@ -66,12 +66,16 @@ construction (a few seconds for 12 x 12 nodes), looked up like the lmi table.
 
 for all 27 parameter points p and every tau of a uniform grid (step ``tau_step``) on
 [tau_min, tau_max (1 + margin)]; tau_max is the largest such value found by bisection
-(cvxpy, ``scripts/generate_tau_max_table.py``). Hence V(x) = x'Px decreases by the factor
-(1 - rate tau_i) at every transmission for *any* sequence of intervals tau_i in
-[tau_min, tau_max] and any per-interval e_w at the sampled points: exponential stability of the
-linearised sampled loop under arbitrary switching. What is certified: the LMI at the sampled
-parameters and taus; between samples the bound relies on the continuity of Phi plus the decay
-margin, which the tests check on a denser grid. The nonlinear loop is covered only locally
+(cvxpy, ``scripts/generate_tau_max_table.py``). The solver is asked for that factor, but a P is
+accepted (numpy check on every pair) with half the rate, 1 - rate tau / 2, the other half being
+left to solver tolerance: the shipped P satisfy the half-rate factor (tests), not all of them
+the full one. Hence V(x) = x'Px decreases by at least the factor (1 - rate tau_i / 2) at
+every transmission for *any* sequence of intervals tau_i in [tau_min, tau_max] and any
+per-interval e_w at the sampled points: exponential stability of the linearised sampled loop
+under arbitrary switching. What is certified: the LMI at the sampled parameters and taus;
+between samples the bound relies on the continuity of Phi plus the decay margin, which the
+tests check on a denser tau grid and at random w_hat inside the dual cells (through the lookup,
+at the point's own parameters). The nonlinear loop is covered only locally
 (linearisation), the e_w offset only as a bounded disturbance (ISS of the linear part).
 The table (axes, tau_max, P, settings) is ``models/tau_max_lmi.npz``; its sha256 and a summary
 live in ``models/tau_max_lmi.json``; loading verifies the checksum and that the settings match
@@ -497,13 +501,31 @@ class ConstantTauMax:
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
-class MatiTauMax:
+class _TabulatedTauMax:
+    """Base of the table providers (mati, lmi): holds their :class:`_NodeTable` and reads it."""
+
+    _table: _NodeTable = field(init=False, repr=False)
+
+    def _set_table(self, v_axis: np.ndarray, w_axis: np.ndarray, values: np.ndarray) -> None:
+        """Install the node table (from ``__post_init__``; the dataclass is frozen)."""
+        object.__setattr__(self, "_table", _NodeTable(v_axis=v_axis, w_axis=w_axis, values=values))
+
+    @property
+    def node_values(self) -> np.ndarray:
+        """(n_v, n_w) read-only node bounds [s]."""
+        return self._table.values
+
+    def __call__(self, w_hat: np.ndarray) -> np.ndarray:
+        return self._table.lookup(w_hat)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class MatiTauMax(_TabulatedTauMax):
     """Carnevale-Teel-Nesic MATI of the linearised loop, tabulated on a w_hat grid at construction."""
 
     problem: ProblemConfig
     grid_shape: tuple[int, int] = DEFAULT_GRID_SHAPE
     name: str = field(default="mati", init=False)
-    _table: _NodeTable = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         shape = tuple(int(n) for n in self.grid_shape)
@@ -514,15 +536,7 @@ class MatiTauMax:
         node_min = mati_bound(gamma_e, lipschitz).reshape(samples.shape[:3]).min(axis=2)
         values = np.maximum(node_min, self.problem.tau_min)
         values.setflags(write=False)
-        object.__setattr__(self, "_table", _NodeTable(v_axis=v_axis, w_axis=w_axis, values=values))
-
-    @property
-    def node_values(self) -> np.ndarray:
-        """(n_v, n_w) read-only node bounds [s]."""
-        return self._table.values
-
-    def __call__(self, w_hat: np.ndarray) -> np.ndarray:
-        return self._table.lookup(w_hat)
+        self._set_table(v_axis, w_axis, values)
 
     def describe(self) -> dict:
         return {
@@ -549,7 +563,7 @@ def table_settings(problem: ProblemConfig) -> dict[str, np.ndarray]:
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
-class LmiTauMax:
+class LmiTauMax(_TabulatedTauMax):
     """Certified arbitrary-interval bound read from ``models/tau_max_lmi.npz`` (checksum-verified)."""
 
     problem: ProblemConfig
@@ -559,7 +573,6 @@ class LmiTauMax:
     sha256: str = field(init=False)
     certificates: np.ndarray = field(init=False, repr=False)
     settings: dict = field(init=False, repr=False)
-    _table: _NodeTable = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         directory = Path(self.models_dir) if self.models_dir is not None else default_models_dir()
@@ -606,15 +619,7 @@ class LmiTauMax:
         object.__setattr__(self, "sha256", actual)
         object.__setattr__(self, "certificates", data["P"])
         object.__setattr__(self, "settings", data)
-        object.__setattr__(self, "_table", _NodeTable(v_axis=data["v_axis"], w_axis=data["w_axis"], values=tau_max))
-
-    @property
-    def node_values(self) -> np.ndarray:
-        """(n_v, n_w) read-only node bounds [s]."""
-        return self._table.values
-
-    def __call__(self, w_hat: np.ndarray) -> np.ndarray:
-        return self._table.lookup(w_hat)
+        self._set_table(data["v_axis"], data["w_axis"], tau_max)
 
     def describe(self) -> dict:
         scalar_settings = {key: value.item() for key, value in self.settings.items() if value.ndim == 0}
