@@ -178,7 +178,7 @@ def malformed_figure(path: Path, rows: list[dict], title: str) -> Path:
 
 #: The controller of the fault campaigns: tau_max policy on the explicit MATI bound (needs no
 #: model file, so every campaign measures the loop, not the network).
-CONTROLLER = {"policy": "tau_max", "tau_max": "mati"}
+CONTROLLER = {"policy": "tau_max", "problem_set": "tau_max=mati"}
 
 
 def run_recorded_graph(domain_id: int, workdir: Path, *, plant: dict | None = None,

@@ -159,8 +159,7 @@ def test_trigger_controller_rejects_every_defect_and_keeps_deciding():
     topics = ["selftrig/estimate", "selftrig/reference_measurement", "selftrig/transmission_lost"]
     with private_context(DOMAIN_CONTROLLER) as ctx:
         controller = TriggerController(context=ctx, parameter_overrides=[
-            Parameter("policy", value="tau_max"), Parameter("tau_max", value="constant"),
-            Parameter("tau_max_value", value=0.25)])
+            Parameter("policy", value="tau_max"), Parameter("problem_set", value="tau_max=constant:0.25")])
         injector = Injector(ctx, topics)
         injector.listen("cmd_vel")
         executor = SingleThreadedExecutor(context=ctx)

@@ -32,7 +32,8 @@ def _train(directory: Path, cost=None) -> Path:
     from selftrig_ros.core.value_iteration import TrainingConfig, model_card, train_value_function
 
     torch.set_num_threads(1)
-    problem = ProblemConfig() if cost is None else ProblemConfig(cost=cost)
+    spec = f"constant:{TAU_MAX}"  # the tau_max bound is part of the problem (and of the card)
+    problem = ProblemConfig(tau_max=spec) if cost is None else ProblemConfig(cost=cost, tau_max=spec)
     tau_max = make_tau_max({"name": "constant", "value": TAU_MAX}, problem)
     config = TrainingConfig(batch_size=8, max_steps=2, probe_states=8, properties_every=1000, checkpoint_every=1000,
                             approximator={"kind": "mlp", "hidden": 8, "output_offset": 1000.0, "output_scale": 500.0})
@@ -109,7 +110,7 @@ REASONS = {
 def _config(path: Path, **kwargs):
     from selftrig_ros.nodes.trigger_controller import ControllerParams
 
-    return ControllerParams(policy="adp", model_path=str(path), tau_max="constant", tau_max_value=TAU_MAX, **kwargs)
+    return ControllerParams(policy="adp", model_path=str(path), problem_set=f"tau_max=constant:{TAU_MAX}", **kwargs)
 
 
 @pytest.mark.parametrize("name", ["malicious_pickle", "malicious_torch"])
@@ -128,7 +129,7 @@ def test_the_valid_checkpoint_loads_as_adp(models):
     from selftrig_ros.nodes.trigger_controller import build_policy
 
     cfg = _config(models["valid"][0])
-    policy, reason = build_policy(cfg, cfg.problem())
+    policy, reason = build_policy(cfg, cfg.problem_config())
     assert policy.name == "adp" and reason is None
 
 
@@ -140,11 +141,11 @@ def test_the_controller_refuses_each_bad_model_with_a_clear_reason(models, name)
     path, marker = models[name]
     cfg = _config(path)
     with pytest.raises(ModelFileError) as info:
-        build_policy(cfg, cfg.problem())
+        build_policy(cfg, cfg.problem_config())
     message = str(info.value)
     assert str(path) in message and REASONS[name] in message and "fallback:=tau_max" in message, message
     assert marker is None or not marker.exists(), "file content was executed"
-    policy, reason = build_policy(_config(path, fallback="tau_max"), cfg.problem())
+    policy, reason = build_policy(_config(path, fallback="tau_max"), cfg.problem_config())
     assert policy.name == "tau_max" and REASONS[name] in reason
 
 
@@ -154,7 +155,7 @@ def test_controller_process_exits_1_on_a_malicious_model_and_never_runs_it(model
     log = tmp_path / "controller.log"
     with open(log, "wb") as out:
         process = subprocess.run([str(executable("trigger_controller")), "--ros-args", "-p", f"model_path:={path}",
-                                  "-p", "tau_max:=constant"], env=ros_env(DOMAIN_ID), stdout=out,
+                                  "-p", "problem_set:=tau_max=constant:0.3"], env=ros_env(DOMAIN_ID), stdout=out,
                                  stderr=subprocess.STDOUT, timeout=120)
     text = log.read_text()
     assert process.returncode == 1, text
@@ -174,7 +175,7 @@ def test_fallback_mode_runs_without_a_network_and_says_so_on_diagnostics(models)
     with private_context(DOMAIN_ID) as ctx:
         controller = TriggerController(context=ctx, parameter_overrides=[
             Parameter("model_path", value=str(path)), Parameter("fallback", value="tau_max"),
-            Parameter("tau_max", value="constant"), Parameter("tau_max_value", value=TAU_MAX)])
+            Parameter("problem_set", value=f"tau_max=constant:{TAU_MAX}")])
         probe = rclpy.create_node("diagnostics_probe", context=ctx)
         statuses = []
         probe.create_subscription(DiagnosticArray, "/diagnostics",

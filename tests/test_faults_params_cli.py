@@ -36,7 +36,7 @@ NODES = {
     "trigger_controller": ("selftrig_ros.nodes.trigger_controller:TriggerController", ("tau_min", -1.0),
                            ("policy", 2.0), None),
 }
-CONTROLLER_BASE = [Parameter("policy", value="tau_max"), Parameter("tau_max", value="constant")]
+CONTROLLER_BASE = [Parameter("policy", value="tau_max"), Parameter("problem_set", value="tau_max=constant:0.3")]
 
 
 def _factory(path: str):

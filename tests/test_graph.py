@@ -136,13 +136,13 @@ def _check_run(result, probe, logs, *, settled_after: float = DURATION - 4.0, ma
 
 
 def test_graph_tau_max_policy(tmp_path):
-    result, probe, logs = _run_graph(tmp_path, {"policy": "tau_max", "tau_max": "mati"})
+    result, probe, logs = _run_graph(tmp_path, {"policy": "tau_max", "problem_set": "tau_max=mati"})
     _check_run(result, probe, logs)
     assert "selftrig/transmission_lost" not in probe.stamps
 
 
 def test_graph_with_link_losses_predicts_and_still_follows_the_schedule(tmp_path):
-    result, probe, logs = _run_graph(tmp_path, {"policy": "tau_max", "tau_max": "mati"}, {"drop_probability": 0.3})
+    result, probe, logs = _run_graph(tmp_path, {"policy": "tau_max", "problem_set": "tau_max=mati"}, {"drop_probability": 0.3})
     # A loss near the switch to (2, 2) at 8.8 s leaves the controller on the old w_hat for one
     # more interval (0.57 m with this seed); the error must have settled 1.7 s after the switch.
     _check_run(result, probe, logs, settled_after=10.5)
@@ -151,7 +151,7 @@ def test_graph_with_link_losses_predicts_and_still_follows_the_schedule(tmp_path
 
 def test_graph_adp_policy(tmp_path):
     """The shipped value network (trained with the default lmi tau_max) drives the schedule."""
-    result, probe, logs = _run_graph(tmp_path, {"policy": "adp", "tau_max": "lmi"})
+    result, probe, logs = _run_graph(tmp_path, {"policy": "adp", "problem_set": "tau_max=lmi"})
     # lmi allows intervals up to 1.2 s (mati: 0.4 s), so the error grows more between samples,
     # most at the switch to (2, 2) at 8.8 s (0.8 m here; the simulator's max |x| is 1.60 +- 0.08 over
     # 200 runs), and settles later than with mati.
@@ -198,7 +198,7 @@ def test_graph_with_the_path_nodes_under_sched_fifo(tmp_path):
         check_realtime(20)
     except LaunchError as exc:
         pytest.skip(str(exc))
-    result, probe, logs = _run_graph(tmp_path, {"policy": "tau_max", "tau_max": "mati"}, realtime_priority=20)
+    result, probe, logs = _run_graph(tmp_path, {"policy": "tau_max", "problem_set": "tau_max=mati"}, realtime_priority=20)
     _check_run(result, probe, logs)
 
 

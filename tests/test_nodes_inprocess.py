@@ -452,14 +452,14 @@ def test_adp_without_model_fails_fast_unless_fallback_tau_max(tmp_path):
     missing = str(tmp_path / "nope.pt")
     cfg = ControllerParams(policy="adp", model_path=missing)
     with pytest.raises(ModelFileError, match="fallback:=tau_max") as info:
-        build_policy(cfg, cfg.problem(), tau_max=_ConstantTauMax())
+        build_policy(cfg, cfg.problem_config(), tau_max=_ConstantTauMax())
     assert missing in str(info.value)
     (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ModelFileError):
-        build_policy(ControllerParams(policy="adp", model_path=str(tmp_path / "bad.pt")), cfg.problem(),
+        build_policy(ControllerParams(policy="adp", model_path=str(tmp_path / "bad.pt")), cfg.problem_config(),
                      tau_max=_ConstantTauMax())
     cfg = ControllerParams(policy="adp", model_path=missing, fallback="tau_max")
-    policy, reason = build_policy(cfg, cfg.problem(), tau_max=_ConstantTauMax())
+    policy, reason = build_policy(cfg, cfg.problem_config(), tau_max=_ConstantTauMax())
     assert policy.name == "tau_max" and missing in reason
     decision = policy.decide(np.array([0.1, 0.0, 0.0]), np.array([1.0, 1.0]))
     assert decision.tau == 0.25
@@ -472,8 +472,7 @@ def test_controller_answers_an_estimate_with_command_and_schedule(ctx):
     from selftrig_ros.nodes.trigger_controller import TriggerController
 
     controller = TriggerController(context=ctx, parameter_overrides=[
-        Parameter("policy", value="tau_max"), Parameter("tau_max", value="constant"),
-        Parameter("tau_max_value", value=0.25)])
+        Parameter("policy", value="tau_max"), Parameter("problem_set", value="tau_max=constant:0.25")])
     probe = Node("controller_probe", context=ctx)
     commands, schedules = [], []
     probe.create_subscription(TwistStamped, "cmd_vel", commands.append, 10)
@@ -526,12 +525,16 @@ def test_params_yaml_matches_the_node_parameters_and_launch_file_compiles():
     package = Path(__file__).resolve().parents[1] / "src" / "selftrig_ros"
     py_compile.compile(str(package / "launch" / "selftrig.launch.py"), doraise=True,
                        cfile=str(Path(__file__).resolve().parents[1] / "build" / "launch_check.pyc"))
+    from selftrig_ros.core.problem import NODE_PARAMETERS
+
     sections = yaml.safe_load((package / "config" / "selftrig.yaml").read_text())
     for node, params in (("plant_sim", PlantParams), ("reference_generator", ReferenceParams),
                          ("particle_filter", FilterParams), ("trigger_controller", ControllerParams)):
         values = sections[f"/**/{node}"]["ros__parameters"]
         fields = {f.name: f for f in dataclasses.fields(params)}
-        assert set(values) == set(fields), node
+        # Nodes with a `problem` parameter take those fields from the problem: the file leaves them out.
+        checked = set(NODE_PARAMETERS) & set(fields) if "problem" in fields else set()
+        assert set(values) == set(fields) - checked, node
         for name, value in values.items():
             default = fields[name].default
             assert type(value) is (list if isinstance(default, tuple) else type(default)), f"{node}.{name}"

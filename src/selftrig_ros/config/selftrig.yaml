@@ -2,6 +2,15 @@
 # `/**/` prefix matches the node in any namespace. Floats keep their decimal point: ROS
 # parameters are typed and 50 (integer) is not accepted for a double parameter.
 # Sim-time node clocks (use_sim_time) are set by the nodes themselves: plant_sim owns /clock.
+#
+# The control problem (gains, cost, noise, domain, tau_min, tau_max) is NOT spelled out here:
+# particle_filter and trigger_controller load it from their `problem` parameter (a preset of
+# config/problems/: paper, tradeoff; or a problem YAML path) plus `problem_set` overrides
+# ("KEY=VALUE; KEY=VALUE", as `selftrig --set`). Their parameters k1, k2, k3, tau_min,
+# e_w_half_width, nu_half_width, tau_max, tau_max_value still exist, but only as checks: one
+# given here or with -p must agree with the problem, or the node refuses to start and names it.
+# plant_sim has no `problem` parameter: keep its nu_half_width equal to the problem's
+# (`selftrig graph --config/--set` passes it).
 
 /**/plant_sim:
   ros__parameters:
@@ -40,6 +49,8 @@
 
 /**/particle_filter:
   ros__parameters:
+    problem: paper                 # preset (paper | tradeoff) or problem YAML path
+    problem_set: ""                # e.g. "noise.nu_half_width=[0.1, 0.1, 0.1]"
     n_particles: 1000
     resample_threshold: 0.5
     resampler: systematic
@@ -47,8 +58,6 @@
     roughening: 0.2
     reinit_log_likelihood: -18.0
     seed: 3
-    e_w_half_width: [0.3, 0.3]
-    nu_half_width: [0.15, 0.15, 0.15]
     publish_particles: false
     particles_max: 200
     command_wait: 0.5
@@ -57,20 +66,14 @@
 
 /**/trigger_controller:
   ros__parameters:
+    problem: paper                 # preset (paper | tradeoff) or problem YAML path; tau_max is part of it
+    problem_set: ""                # e.g. "tau_max=constant:0.3; cost.sampling_cost=5"
     policy: adp                    # adp | tau_max | periodic | event
-    model_path: ""                 # "" = <models dir>/value_net.pt
+    model_path: ""                 # "" = <models dir>/value_net.pt (its card must record this problem)
     fallback: none                 # none | tau_max (run tau_max when the adp model is unusable)
-    tau_max: lmi                   # lmi | mati | constant
-    tau_max_value: 0.3             # for tau_max: constant [s]
     period: 0.3
     event_sigma: 0.5
     event_epsilon: 0.05
-    k1: 1.5
-    k2: 1.2
-    k3: 1.1
-    tau_min: 0.01
-    e_w_half_width: [0.3, 0.3]
-    nu_half_width: [0.15, 0.15, 0.15]
     max_age: 5.0
     max_future: 0.05
 

@@ -251,7 +251,7 @@ def check_node_parameters(problem: ProblemConfig, values: Mapping[str, Any], *, 
         if _normalised(value) != _normalised(expected):
             shown = problem.tau_max.text() if name in ("tau_max", "tau_max_value") else expected
             raise ConfigError(f"parameter {name}={_normalised(value)!r} disagrees with the problem {source!r}: "
-                              f"{'tau_max' if name == 'tau_max_value' else path} = {_show(shown)} (drop the "
+                              f"{'tau_max' if name in ('tau_max', 'tau_max_value') else path} = {_show(shown)} (drop the "
                               f"parameter, or change the problem, e.g. problem_set:=\"{_hint(name, value)}\")")
 
 

@@ -34,11 +34,12 @@ from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
 from std_msgs.msg import Header
 
-from selftrig_ros.core.config import NoiseModel, ProblemConfig
+from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.particle_filter import FilterSettings, ParticleFilter
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, ConfiguredNode, MessageGate,
                                        ParameterError, param, run_node, to_stamp, topic_qos, twist_values,
                                        yaw_to_quaternion)
+from selftrig_ros.nodes.problem_params import explicit_parameters, node_problem
 
 LOST_TOPIC = "selftrig/transmission_lost"
 SCHEDULE_TOPIC = "selftrig/next_transmission"
@@ -48,6 +49,9 @@ _COV_INDEX = (0, 1, 5)  # x1, x2, x3 -> x, y, yaw of the 6x6 (x, y, z, roll, pit
 
 @dataclass(frozen=True)
 class FilterParams:
+    problem: str = param("paper", "the control problem: preset name (paper, tradeoff) or problem YAML file")
+    problem_set: str = param("", "overrides of the problem, KEY=VALUE separated by ';' "
+                                 "(e.g. 'noise.nu_half_width=[0.1, 0.1, 0.1]')")
     n_particles: int = param(1000, "number of particles", low=2, high=1_000_000)
     resample_threshold: float = param(0.5, "resample when ESS < this * n_particles", low=1e-6, high=1.0)
     resampler: str = param("systematic", "resampling scheme", choices=("systematic", "stratified"))
@@ -55,8 +59,10 @@ class FilterParams:
     roughening: float = param(0.2, "Gordon's roughening constant K (0 disables)", low=0.0, high=10.0)
     reinit_log_likelihood: float = param(-18.0, "re-initialise below this best log-likelihood", low=-1e6, high=-1e-9)
     seed: int = param(3, "seed of the filter's generator", low=0, high=2**31 - 1)
-    e_w_half_width: tuple = param((0.3, 0.3), "half widths of the e_w box of the model [m/s, rad/s]")
-    nu_half_width: tuple = param((0.15, 0.15, 0.15), "half widths of the measurement noise box [m, m, rad]")
+    e_w_half_width: tuple = param((0.3, 0.3), "half widths of the e_w box of the model [m/s, rad/s] (problem: "
+                                  "noise.e_w_half_width); when given it must agree with the problem")
+    nu_half_width: tuple = param((0.15, 0.15, 0.15), "half widths of the measurement noise box [m, m, rad] (problem: "
+                                 "noise.nu_half_width); when given it must agree with the problem")
     publish_particles: bool = param(False, "also publish selftrig/particles (inspection)", read_only=False)
     particles_max: int = param(200, "particles carried by selftrig/particles", low=1, high=1_000_000, read_only=False)
     command_wait: float = param(0.5, "wall seconds to wait for the command of the previous transmission",
@@ -64,8 +70,10 @@ class FilterParams:
     max_age: float = param(5.0, "reject stamps older than this [sim s] (0: no check)", low=0.0, high=1e6)
     max_future: float = param(0.05, "reject stamps ahead of the sim clock by more than this [s]", low=0.0, high=1e6)
 
-    def problem(self) -> ProblemConfig:
-        return ProblemConfig(noise=NoiseModel(e_w_half_width=self.e_w_half_width, nu_half_width=self.nu_half_width))
+    def problem_config(self, explicit=None) -> ProblemConfig:
+        """The problem of ``problem`` / ``problem_set``; refuses explicit noise parameters that disagree
+        with it (nodes.problem_params.node_problem)."""
+        return node_problem(self, explicit)
 
     def settings(self) -> FilterSettings:
         return FilterSettings(n_particles=self.n_particles, resample_threshold=self.resample_threshold,
@@ -79,7 +87,8 @@ class ParticleFilterNode(ConfiguredNode):
             node_kwargs.get("parameter_overrides", []))
         super().__init__("particle_filter", FilterParams, **node_kwargs)
         cfg = self.config
-        self._filter = ParticleFilter(problem=cfg.problem(), settings=cfg.settings(),
+        self._filter = ParticleFilter(problem=cfg.problem_config(explicit_parameters(self)),
+                                      settings=cfg.settings(),
                                       rng=np.random.default_rng(cfg.seed))
         self._gate = MessageGate(self, self.diagnostics, max_future=cfg.max_future, max_age=cfg.max_age,
                                  on_time_reset=self._reset)
@@ -98,7 +107,7 @@ class ParticleFilterNode(ConfiguredNode):
 
     def check_parameters(self, config: FilterParams) -> None:
         try:
-            config.problem()
+            config.problem_config(explicit_parameters(self))
             config.settings()
         except ValueError as exc:
             raise ParameterError(f"invalid filter parameters: {exc}") from exc

@@ -1,7 +1,9 @@
 """trigger_controller: at each transmission, the held input and the time of the next transmission.
 
-Start-up: builds the tau_max provider (core.taumax.make_tau_max) and the policy from ONE factory
-call (:func:`build_policy`). ``policy:=adp`` with a missing or unreadable model file fails fast
+Start-up: the problem comes from the ``problem`` and ``problem_set`` parameters; explicit
+k1, k2, k3, tau_min, e_w_half_width, nu_half_width, tau_max, tau_max_value must agree with it
+(nodes.problem_params). Then the node builds the tau_max provider the problem names and the
+policy from ONE factory call (:func:`build_policy`). ``policy:=adp`` with a missing or unreadable model file fails fast
 (exit 1) unless ``fallback:=tau_max``; then the node runs the tau_max policy and /diagnostics
 says so at level WARN (``status/policy``, ``status/fallback_reason``). Once its inputs
 (selftrig/estimate, selftrig/reference_measurement) and outputs (cmd_vel,
@@ -31,46 +33,58 @@ from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
 from std_msgs.msg import Header
 
-from selftrig_ros.core.config import Gains, NoiseModel, ProblemConfig
+from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ModelFileError
-from selftrig_ros.core.paths import default_models_dir
+from selftrig_ros.core.paths import VALUE_NET_FILE, default_value_net_path
 from selftrig_ros.core.policies import held_input, make_policy
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, ConfiguredNode, MessageGate,
                                        ParameterError, all_readers_matched, all_writers_matched, param,
                                        pose_values, quaternion_to_yaw, run_node, to_stamp, topic_qos, twist_values)
+from selftrig_ros.nodes.problem_params import explicit_parameters, node_problem
 
 LOST_TOPIC = "selftrig/transmission_lost"
-DEFAULT_MODEL_FILE = "value_net.pt"
+_CHECKED = "; when given it must agree with the problem (else the node refuses to start)"
 
 
 @dataclass(frozen=True)
 class ControllerParams:
+    problem: str = param("paper", "the control problem: preset name (paper, tradeoff) or problem YAML file")
+    problem_set: str = param("", "overrides of the problem, KEY=VALUE separated by ';' "
+                                 "(e.g. 'tau_max=constant:0.25; cost.sampling_cost=5')")
     policy: str = param("adp", "triggering policy", choices=("adp", "tau_max", "periodic", "event"))
-    model_path: str = param("", f"value network checkpoint for adp ('' = <models dir>/{DEFAULT_MODEL_FILE})")
+    model_path: str = param("", f"value network checkpoint for adp ('' = <models dir>/{VALUE_NET_FILE})")
     fallback: str = param("none", "what to run when the adp model cannot be loaded", choices=("none", "tau_max"))
-    tau_max: str = param("lmi", "tau_max provider", choices=("lmi", "mati", "constant"))
-    tau_max_value: float = param(0.3, "tau_max of the 'constant' provider [s]", low=1e-6, high=100.0)
+    tau_max: str = param("lmi", "tau_max provider (problem field tau_max)" + _CHECKED,
+                         choices=("lmi", "mati", "constant"))
+    tau_max_value: float = param(0.3, "tau_max of the 'constant' provider [s] (problem: tau_max=constant:VALUE)"
+                                 + _CHECKED, low=1e-6, high=100.0)
     period: float = param(0.3, "interval of the periodic policy [s]", low=1e-6, high=100.0)
     event_sigma: float = param(0.5, "relative threshold of the event policy", low=0.0, high=100.0)
     event_epsilon: float = param(0.05, "absolute floor of the event threshold", low=0.0, high=100.0)
-    k1: float = param(1.5, "gain k1 of the tracking law", low=1e-9, high=1e3)
-    k2: float = param(1.2, "gain k2 of the tracking law", low=1e-9, high=1e3)
-    k3: float = param(1.1, "gain k3 of the tracking law", low=1e-9, high=1e3)
-    tau_min: float = param(0.01, "smallest allowed interval [s]", low=1e-6, high=100.0)
-    e_w_half_width: tuple = param((0.3, 0.3), "half widths of the e_w box [m/s, rad/s]")
-    nu_half_width: tuple = param((0.15, 0.15, 0.15), "half widths of the measurement noise box [m, m, rad]")
+    k1: float = param(1.5, "gain k1 of the tracking law (problem: gains.k1)" + _CHECKED, low=1e-9, high=1e3)
+    k2: float = param(1.2, "gain k2 of the tracking law (problem: gains.k2)" + _CHECKED, low=1e-9, high=1e3)
+    k3: float = param(1.1, "gain k3 of the tracking law (problem: gains.k3)" + _CHECKED, low=1e-9, high=1e3)
+    tau_min: float = param(0.01, "smallest allowed interval [s] (problem: tau_min)" + _CHECKED, low=1e-6, high=100.0)
+    e_w_half_width: tuple = param((0.3, 0.3), "half widths of the e_w box [m/s, rad/s] (problem: "
+                                  "noise.e_w_half_width)" + _CHECKED)
+    nu_half_width: tuple = param((0.15, 0.15, 0.15), "half widths of the measurement noise box [m, m, rad] "
+                                 "(problem: noise.nu_half_width)" + _CHECKED)
     max_age: float = param(5.0, "reject stamps older than this [sim s] (0: no check)", low=0.0, high=1e6)
     max_future: float = param(0.05, "reject stamps ahead of the sim clock by more than this [s]", low=0.0, high=1e6)
 
-    def problem(self) -> ProblemConfig:
-        return ProblemConfig(gains=Gains(k1=self.k1, k2=self.k2, k3=self.k3), tau_min=self.tau_min,
-                             noise=NoiseModel(e_w_half_width=self.e_w_half_width, nu_half_width=self.nu_half_width))
+    def problem_config(self, explicit=None) -> ProblemConfig:
+        """The problem of ``problem`` / ``problem_set``; refuses explicit parameters that disagree with it.
+
+        ``explicit``: names of the parameters given (nodes.problem_params.explicit_parameters);
+        None = those that differ from their defaults.
+        """
+        return node_problem(self, explicit)
 
 
 def build_policy(cfg: ControllerParams, problem: ProblemConfig, tau_max=None):
-    """The policy of ``cfg`` (with its tau_max provider), applying the adp fallback rule.
+    """The policy of ``cfg`` (with the tau_max provider ``problem.tau_max`` names), applying the adp fallback rule.
 
-    ``tau_max`` replaces the provider named by ``cfg.tau_max`` (callable w_hat (N, 2) -> (N,) [s]).
+    ``tau_max`` replaces that provider (callable w_hat (N, 2) -> (N,) [s]).
 
     Returns
     -------
@@ -84,15 +98,14 @@ def build_policy(cfg: ControllerParams, problem: ProblemConfig, tau_max=None):
         Invalid provider or policy settings.
     """
     if tau_max is None:
-        from selftrig_ros.core.taumax import make_tau_max
+        from selftrig_ros.core.problem import build_tau_max
 
-        spec = {"name": "constant", "value": cfg.tau_max_value} if cfg.tau_max == "constant" else cfg.tau_max
-        tau_max = make_tau_max(spec, problem)
+        tau_max = build_tau_max(problem)
     common = dict(problem=problem, tau_max=tau_max, period=cfg.period, event_sigma=cfg.event_sigma,
                   event_epsilon=cfg.event_epsilon)
     if cfg.policy != "adp":
         return make_policy(cfg.policy, **common), None
-    path = Path(cfg.model_path) if cfg.model_path else default_models_dir() / DEFAULT_MODEL_FILE
+    path = Path(cfg.model_path) if cfg.model_path else default_value_net_path()
     try:
         value_fn = load_value_function(path, problem, tau_max)
     except (ModelFileError, OSError, ValueError) as exc:
@@ -106,17 +119,13 @@ def build_policy(cfg: ControllerParams, problem: ProblemConfig, tau_max=None):
 def load_value_function(path: Path, problem: ProblemConfig, tau_max):
     """V(features (N, 5)) -> (N,) from a checkpoint written by core.artifacts.save_checkpoint.
 
-    The model card must match ``problem`` (gains, cost, noise, domain, tau_min) and ``tau_max``
-    (provider and table checksum): a network trained for another problem would otherwise steer
-    the robot silently (core.value_iteration.load_value_function names the first mismatch).
+    The model card must match ``problem`` (gains, cost, noise, domain, tau_min, tau_max) and
+    ``tau_max`` (provider and table checksum): a network trained for another problem would
+    otherwise steer the robot silently (core.models.load_value_network names the first mismatch).
     """
-    from selftrig_ros.core.value_iteration import load_value_function as load_checked
-    from selftrig_ros.nodes.common import limit_torch_threads
+    from selftrig_ros.core.models import load_value_network
 
-    limit_torch_threads()
-    if not path.is_file():
-        raise ModelFileError(f"model file {path} does not exist")
-    approximator, _card = load_checked(path, problem=problem, tau_max=tau_max)
+    approximator, _card = load_value_network(path, problem, tau_max)
     return approximator.predict
 
 
@@ -126,7 +135,7 @@ class TriggerController(ConfiguredNode):
             node_kwargs.get("parameter_overrides", []))
         super().__init__("trigger_controller", ControllerParams, **node_kwargs)
         cfg = self.config
-        self._problem = cfg.problem()
+        self._problem = cfg.problem_config(explicit_parameters(self))
         self.policy, fallback_reason = build_policy(cfg, self._problem)
         self.diagnostics.set_status("policy", self.policy.name)
         if fallback_reason:
@@ -152,7 +161,7 @@ class TriggerController(ConfiguredNode):
 
     def check_parameters(self, config: ControllerParams) -> None:
         try:
-            config.problem()
+            config.problem_config(explicit_parameters(self))
         except ValueError as exc:
             raise ParameterError(f"invalid problem parameters: {exc}") from exc
 
