@@ -207,8 +207,20 @@ class MLPSettings:
     output_offset: float = 0.0
     output_scale: float = 100.0
     position_scale: float = 0.0
+    sampling_cost_range: tuple[float, ...] = ()
+    """() = a network for one sampling cost (features (N, 5)); (S_lo, S_hi) = conditioned on the
+    sampling cost: features (N, 6), the sixth column S in [S_lo, S_hi], fed to the net as
+    log S mapped affinely onto [-1, 1]."""
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "sampling_cost_range", tuple(self.sampling_cost_range))
+        if self.sampling_cost_range:
+            if len(self.sampling_cost_range) != 2:
+                raise ConfigError(f"sampling_cost_range must be () or (S_lo, S_hi), got {self.sampling_cost_range!r}")
+            low = _finite_float("sampling_cost_range[0]", self.sampling_cost_range[0], positive=True)
+            high = _finite_float("sampling_cost_range[1]", self.sampling_cost_range[1], positive=True)
+            if not low < high:
+                raise ConfigError(f"sampling_cost_range needs S_lo < S_hi, got {self.sampling_cost_range!r}")
         _positive_int("hidden", self.hidden)
         _finite_float("lr", self.lr, positive=True)
         _positive_int("steps_per_fit", self.steps_per_fit)
@@ -360,6 +372,10 @@ class MLPApproximator:
         self.settings = settings
         self._normaliser = _Normaliser(domain, settings.position_scale)
         hidden = settings.hidden
+        self.width = _WIDTH + (1 if settings.sampling_cost_range else 0)
+        if settings.sampling_cost_range:
+            log_low, log_high = (math.log(v) for v in settings.sampling_cost_range)
+            self._log_cost_centre, self._log_cost_half = 0.5 * (log_low + log_high), 0.5 * (log_high - log_low)
 
         def uniform(shape: tuple[int, ...], fan_in: int) -> torch.Tensor:
             # torch.nn.Linear's default initialisation, drawn from the injected generator.
@@ -367,8 +383,8 @@ class MLPApproximator:
             return torch.empty(shape, dtype=torch.float64).uniform_(-bound, bound, generator=generator)
 
         self._params = {
-            "hidden.weight": uniform((hidden, _WIDTH), _WIDTH),
-            "hidden.bias": uniform((hidden,), _WIDTH),
+            "hidden.weight": uniform((hidden, self.width), self.width),
+            "hidden.bias": uniform((hidden,), self.width),
             "output.weight": uniform((1, hidden), hidden),
             "output.bias": uniform((1,), hidden),
         }
@@ -385,9 +401,21 @@ class MLPApproximator:
     def _raw_numpy(self, z: np.ndarray) -> np.ndarray:
         return np.tanh(z @ self._w1_t + self._b1) @ self._w2 + self._b2[0]
 
+    def _inputs(self, features: np.ndarray) -> np.ndarray:
+        """Normalised net inputs (N, width) of feature rows (N, 5), or (N, 6) when conditioned."""
+        if self.width == _WIDTH:
+            return self._normaliser.normalise(features)
+        array = as_batch(features, self.width, "features (x1, x2, x3, v_r, w_r, sampling cost)")
+        cost = array[:, _WIDTH]
+        if not (cost > 0).all():
+            row = int(np.flatnonzero(~(cost > 0))[0])
+            raise InvalidInputError(f"sampling cost must be > 0, got {cost[row]!r} at row {row}")
+        z_cost = (np.log(cost) - self._log_cost_centre) / self._log_cost_half
+        return np.column_stack([self._normaliser.normalise(array[:, :_WIDTH]), np.clip(z_cost, -1.0, 1.0)])
+
     def predict(self, features: np.ndarray) -> np.ndarray:
-        """Values at ``features`` (N, 5) -> (N,) float64, cost units."""
-        z = self._normaliser.normalise(features)
+        """Values at ``features`` (N, 5) (or (N, 6) when conditioned on S) -> (N,) float64, cost units."""
+        z = self._inputs(features)
         if z.shape[0] <= _PREDICT_CHUNK:
             raw = self._raw_numpy(z)
         else:
@@ -403,7 +431,7 @@ class MLPApproximator:
         float
             Mean squared error on the batch before the first step, in cost units squared.
         """
-        z = torch.from_numpy(self._normaliser.normalise(features))
+        z = torch.from_numpy(self._inputs(features))
         scaled = torch.from_numpy((_as_targets(targets, z.shape[0]) - self.settings.output_offset)
                                   / self.settings.output_scale)
         p = self._params

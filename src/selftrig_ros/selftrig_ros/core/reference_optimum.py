@@ -53,25 +53,40 @@ METHODS = ("policy_iteration", "value_iteration")
 
 @dataclass(frozen=True, kw_only=True)
 class GridSpec:
-    """Regular grid over the error: x1, x2 on [-half_width, half_width], x3 periodic.
+    """Tensor grid over the error: x1, x2 on [-half_width, half_width], x3 periodic.
 
-    shape : nodes along (x1, x2, x3); x3 nodes are -pi + (j + 1) 2 pi / n3, j = 0 .. n3 - 1, so
-        they lie in (-pi, pi] like every wrapped heading (the last node, pi, is also -pi; the
-        control law is discontinuous there, so a node must carry the wrapped value).
+    shape : nodes along (x1, x2, x3).
     half_width : half side of the (x1, x2) box [m].
+    position_scale : s [m]; 0 = uniform x1, x2 nodes, s > 0 = nodes uniform in asinh(x / s), so
+        the spacing grows from about s dz at the origin to about half_width dz at the edge
+        (dz = 2 asinh(half_width / s) / (n - 1)). The closed loop lives within a few tenths of
+        a metre of the origin, where the choice of tau is decided by differences of V over a
+        few centimetres; a uniform grid fine enough there is too large to solve.
+    heading_scale : a; 0 = uniform x3 nodes, a > 0 = x3 = pi sinh(a u) / sinh(a) for u uniform
+        in (-1, 1] (dense near x3 = 0, pi stays a node).
+
+    x3 nodes lie in (-pi, pi] like every wrapped heading (the last node, pi, is also -pi; the
+    control law is discontinuous there, so a node must carry the wrapped value). Interpolation
+    is multilinear in (x1, x2, x3) between neighbouring nodes, whatever their spacing: weights
+    stay non-negative and sum to 1, so the grid stays a local averager.
     """
 
     shape: tuple[int, int, int] = (41, 41, 32)
     half_width: float = 8.0
+    position_scale: float = 0.0
+    heading_scale: float = 0.0
 
     def __post_init__(self) -> None:
         shape = tuple(int(n) for n in self.shape)
         if len(shape) != 3 or shape[0] < 2 or shape[1] < 2 or shape[2] < 3:
             raise ConfigError(f"grid shape must be (n1 >= 2, n2 >= 2, n3 >= 3), got {self.shape!r}")
-        if not (math.isfinite(self.half_width) and self.half_width > 0):
-            raise ConfigError(f"grid half_width must be a finite number > 0, got {self.half_width!r}")
+        for name in ("half_width", "position_scale", "heading_scale"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0) or (name == "half_width" and value == 0):
+                raise ConfigError(f"grid {name} must be a finite number {'> 0' if name == 'half_width' else '>= 0'}, "
+                                  f"got {value!r}")
+            object.__setattr__(self, name, float(value))
         object.__setattr__(self, "shape", shape)
-        object.__setattr__(self, "half_width", float(self.half_width))
 
     @property
     def size(self) -> int:
@@ -79,14 +94,27 @@ class GridSpec:
 
     @property
     def spacing(self) -> tuple[float, float, float]:
-        """Node spacing (dx1 [m], dx2 [m], dx3 [rad])."""
-        n1, n2, n3 = self.shape
-        return 2 * self.half_width / (n1 - 1), 2 * self.half_width / (n2 - 1), 2 * math.pi / n3
+        """Smallest node spacing (dx1 [m], dx2 [m], dx3 [rad]) (at the origin on a warped grid)."""
+        return tuple(float(np.min(np.diff(axis))) for axis in self.axes())  # type: ignore[return-value]
+
+    @property
+    def largest_spacing(self) -> tuple[float, float, float]:
+        """Largest node spacing (dx1 [m], dx2 [m], dx3 [rad]) (at the edge on a warped grid)."""
+        return tuple(float(np.max(np.diff(axis))) for axis in self.axes())  # type: ignore[return-value]
+
+    def _position_axis(self, count: int) -> np.ndarray:
+        b, s = self.half_width, self.position_scale
+        if s == 0:
+            return np.linspace(-b, b, count)
+        return s * np.sinh(np.linspace(-1.0, 1.0, count) * math.asinh(b / s))
 
     def axes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n1, n2, n3 = self.shape
-        b = self.half_width
-        return np.linspace(-b, b, n1), np.linspace(-b, b, n2), -math.pi + np.arange(1, n3 + 1) * (2 * math.pi / n3)
+        u = -1.0 + np.arange(1, n3 + 1) * (2.0 / n3)
+        a = self.heading_scale
+        heading = math.pi * u if a == 0 else math.pi * np.sinh(a * u) / math.sinh(a)
+        heading[-1] = math.pi
+        return self._position_axis(n1), self._position_axis(n2), heading
 
     def nodes(self) -> np.ndarray:
         """(size, 3) node coordinates in C order (x1 slowest, x3 fastest)."""
@@ -94,10 +122,27 @@ class GridSpec:
         return np.stack([g.ravel() for g in grids], axis=1)
 
     def with_half_width(self, half_width: float) -> "GridSpec":
-        """A grid with the same spacing over another box (node counts rounded to keep it)."""
+        """A uniform grid with the same spacing over another box (node counts rounded to keep it)."""
+        if self.position_scale:
+            raise ConfigError("with_half_width keeps a uniform spacing; it is not defined for a warped grid")
         n1, n2, n3 = self.shape
         scale = half_width / self.half_width
-        return GridSpec(shape=(round((n1 - 1) * scale) + 1, round((n2 - 1) * scale) + 1, n3), half_width=half_width)
+        return GridSpec(shape=(round((n1 - 1) * scale) + 1, round((n2 - 1) * scale) + 1, n3), half_width=half_width,
+                        heading_scale=self.heading_scale)
+
+    def refined(self, factor: float) -> "GridSpec":
+        """The same box and warps with every spacing divided by about ``factor`` (spacing studies)."""
+        n1, n2, n3 = self.shape
+        return GridSpec(shape=(round((n1 - 1) * factor) + 1, round((n2 - 1) * factor) + 1, round(n3 * factor)),
+                        half_width=self.half_width, position_scale=self.position_scale,
+                        heading_scale=self.heading_scale)
+
+
+def _cell(axis: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index i of the cell [axis[i], axis[i + 1]] holding each value (clipped) and the fraction in it."""
+    index = np.clip(np.searchsorted(axis, values, side="right") - 1, 0, axis.size - 2)
+    low = axis[index]
+    return index, (values - low) / (axis[index + 1] - low)
 
 
 def multilinear_stencil(spec: GridSpec, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -106,7 +151,7 @@ def multilinear_stencil(spec: GridSpec, points: np.ndarray) -> tuple[np.ndarray,
     Parameters
     ----------
     points : (N, 3) errors; x1, x2 outside the box are clipped to it, x3 is wrapped
-        (headings in (-pi, -pi + dx3) interpolate between the node at pi, their periodic
+        (headings in (-pi, first node) interpolate between the node at pi, their periodic
         neighbour, and the first node).
 
     Returns
@@ -115,18 +160,16 @@ def multilinear_stencil(spec: GridSpec, points: np.ndarray) -> tuple[np.ndarray,
     outside : (N,) bool, the rows that were clipped.
     """
     n1, n2, n3 = spec.shape
-    h1, h2, h3 = spec.spacing
+    axis1, axis2, axis3 = spec.axes()
     b = spec.half_width
     outside = (np.abs(points[:, :2]) > b).any(axis=1)
-    s1 = (np.clip(points[:, 0], -b, b) + b) / h1
-    s2 = (np.clip(points[:, 1], -b, b) + b) / h2
-    s3 = (wrap_angle(points[:, 2]) + math.pi) / h3 - 1.0
-    i1 = np.minimum(np.floor(s1).astype(np.intp), n1 - 2)
-    i2 = np.minimum(np.floor(s2).astype(np.intp), n2 - 2)
-    f3 = np.floor(s3)
-    i3 = f3.astype(np.intp) % n3
-    t1, t2, t3 = s1 - i1, s2 - i2, s3 - f3
-    j3 = (i3 + 1) % n3
+    i1, t1 = _cell(axis1, np.clip(points[:, 0], -b, b))
+    i2, t2 = _cell(axis2, np.clip(points[:, 1], -b, b))
+    # x3 on the periodic axis: node pi - 2 pi (= -pi) prepended, cells indexed from it.
+    periodic = np.concatenate([[axis3[-1] - 2 * math.pi], axis3])
+    c3, t3 = _cell(periodic, wrap_angle(points[:, 2]))
+    i3 = (c3 - 1) % n3
+    j3 = c3 % n3
     indices = np.empty((points.shape[0], 8), dtype=np.intp)
     weights = np.empty((points.shape[0], 8))
     column = 0
@@ -292,12 +335,15 @@ class GridSolution:
 
 def solve(problem: ProblemConfig, tau_max, w_hat, grid_spec: GridSpec | None = None, tol: float = 1e-3, *,
           settings: BellmanSettings = REFERENCE_SETTINGS, method: str = "policy_iteration",
-          max_iterations: int = 2000, progress: Callable[[int, float], None] | None = None) -> GridSolution:
+          max_iterations: int = 2000, progress: Callable[[int, float], None] | None = None,
+          initial_policy: Callable[[np.ndarray], np.ndarray] | None = None) -> GridSolution:
     """Optimal value on the grid for the fixed transmitted reference ``w_hat`` (2,).
 
-    Starts from the evaluated tau_max policy (an upper bound of the optimum) and backs up all
-    nodes synchronously until sup |M V - V| < tol (``method``: see the module docstring).
-    ``progress(iteration, residual)`` is called after every backup (the CLI drives tqdm).
+    Starts from the evaluated tau_max policy (an upper bound of the optimum), or from
+    ``initial_policy`` (states (N, 3) -> tau (N,), e.g. a coarser grid's ``policy_fn``: a warm
+    start that saves most backups of a fine grid), and backs up all nodes synchronously until
+    sup |M V - V| < tol (``method``: see the module docstring). ``progress(iteration,
+    residual)`` is called after every backup (the CLI drives tqdm).
     """
     if method not in METHODS:
         raise ConfigError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -311,6 +357,9 @@ def solve(problem: ProblemConfig, tau_max, w_hat, grid_spec: GridSpec | None = N
     references = np.tile(w_hat, (nodes.shape[0], 1))
     bound = float(operator.bounds(references[:1])[1][0])
     policy = np.full(spec.size, bound)
+    if initial_policy is not None:
+        lower = float(operator.bounds(references[:1])[0][0])
+        policy = np.clip(np.asarray(initial_policy(nodes), dtype=np.float64), lower, bound)
     values = evaluate_policy(operator, spec, w_hat, policy, tol=tol).values
     history: list[float] = []
     missed: list[float] = []
@@ -476,3 +525,70 @@ def box_sensitivity(problem: ProblemConfig, tau_max, w_hat, grid_spec: GridSpec,
         "clipped_fraction": clipped,
         "wall_time_s": walls,
     }
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """Closed loop of one policy on the segment model (exact state, e_w drawn per interval).
+
+    cost : (episodes,) discounted cost from t = 0 to the horizon (running + S per transmission);
+    tau_ratio : (transmissions,) every chosen tau / tau_max, all episodes pooled;
+    transmission_rate : (episodes,) transmissions per second.
+    """
+
+    cost: np.ndarray
+    tau_ratio: np.ndarray
+    transmission_rate: np.ndarray
+
+    def summary(self) -> dict:
+        p10, p50, p90 = np.percentile(self.tau_ratio, [10, 50, 90])
+        half = 1.96 * float(np.std(self.cost, ddof=1)) / math.sqrt(self.cost.size) if self.cost.size > 1 else math.nan
+        return {"cost_mean": float(np.mean(self.cost)), "cost_ci95": half,
+                "tau_over_tau_max": {"p10": float(p10), "p50": float(p50), "p90": float(p90)},
+                "transmissions_per_second": float(np.mean(self.transmission_rate)), "episodes": int(self.cost.size)}
+
+
+def segment_closed_loop(problem: ProblemConfig, tau_max, w_hat, interval: Callable[[np.ndarray], np.ndarray], *,
+                        initial_error=CASE_STUDY_INITIAL_ERROR, episodes: int = 200, horizon: float = 120.0,
+                        seed: int = 0) -> ClosedLoopResult:
+    """Simulate ``episodes`` closed loops of the segment model under ``interval`` (states (N, 3) -> tau (N,)).
+
+    The model the grid optimum solves, run forward: the controller knows x exactly, holds
+    u = control_law(x, w_hat) for tau = interval(x) (clipped to [tau_min, tau_max]), the true
+    reference is w_hat - e_w with e_w ~ U(box) drawn afresh per interval, and each transmission
+    pays S. Episodes advance together (one batched decision per step). Common random numbers:
+    episode k draws its j-th e_w from the same stream for every policy and seed. With gamma =
+    0.96 per second, the default 120 s horizon leaves gamma^120 < 1 % of the cost uncounted, so
+    the mean cost is comparable to V*(initial_error).
+    """
+    if episodes < 2 or not (horizon > 0 and math.isfinite(horizon)):
+        raise ConfigError(f"need episodes >= 2 and a finite horizon > 0, got {episodes!r}, {horizon!r}")
+    from selftrig_ros.core.model import control_law, interval_outcome
+
+    w_hat = as_batch(w_hat, 2, "segment reference")[0]
+    operator = BellmanOperator(problem=problem, tau_max=tau_max)
+    references = np.tile(w_hat, (episodes, 1))
+    lower, upper = (float(b[0]) for b in operator.bounds(references[:1]))
+    half = np.asarray(problem.noise.e_w_half_width)
+    streams = [np.random.default_rng([seed, k]) for k in range(episodes)]
+    x = np.tile(np.asarray(initial_error, dtype=np.float64), (episodes, 1))
+    t = np.zeros(episodes)
+    cost = np.zeros(episodes)
+    count = np.zeros(episodes)
+    ratios: list[np.ndarray] = []
+    active = np.ones(episodes, dtype=bool)
+    while active.any():
+        rows = np.flatnonzero(active)
+        tau = np.clip(np.asarray(interval(x[rows]), dtype=np.float64), lower, upper)
+        e_w = np.array([streams[k].uniform(-1.0, 1.0, 2) for k in rows]) * half
+        u = control_law(x[rows], references[rows], problem.gains)
+        running, x_end = interval_outcome(x[rows], u, references[rows] - e_w, tau, problem.cost)
+        discount = operator.discount(t[rows]) if problem.cost.discounting == "smdp" else problem.cost.gamma ** count[rows]
+        cost[rows] += discount * (running + problem.cost.sampling_cost)
+        x[rows] = x_end
+        x[rows, 2] = wrap_angle(x_end[:, 2])
+        t[rows] += tau
+        count[rows] += 1
+        ratios.append(tau / upper)
+        active[rows] = t[rows] < horizon
+    return ClosedLoopResult(cost=cost, tau_ratio=np.concatenate(ratios), transmission_rate=count / t)

@@ -63,6 +63,15 @@ class TrainingConfig:
     properties_every: int = 50
     """Measure the Desired Properties (i)-(iii) every this many steps."""
     checkpoint_every: int = 100
+    evaluation_steps: int = 0
+    """Steps of fitted policy evaluation of the tau_max policy before value iteration starts
+    (targets Q(x, tau_max(w_hat); V) instead of min over tau): V^0 = V_{tau_max} >= V*, so value
+    iteration starts from above, where greedy intervals are long and the backup contracts by
+    gamma^tau, instead of climbing from the lower bound, where a greedy tau ~ tau_min contracts
+    by only gamma^tau_min (0.9996 per backup for 0.01 s: the fitted iteration stalls there and
+    the minimum's bias toward under-estimated successors accumulates). 0 = start at V_lb plus
+    the network's initialisation, as the paper does. The step-size schedule restarts when value
+    iteration begins; the stopping rule applies to value iteration only."""
     """Write a resumable checkpoint every this many steps (when a path is given)."""
     approximator: dict = field(default_factory=lambda: {"kind": "mlp", "output_offset": 0.0, "output_scale": 100.0,
                                                         "position_scale": 2.0, "lr": 1e-3, "steps_per_fit": 5})
@@ -75,12 +84,31 @@ class TrainingConfig:
     the approximator is V itself)."""
     bellman: BellmanSettings = field(default_factory=lambda: BellmanSettings(tau_grid=10, refine_starts=1, golden_iterations=8))
     """Bellman operator settings used for the targets."""
+    sampling_cost_range: tuple[float, ...] = ()
+    """() = train for the problem's sampling cost S. (S_lo, S_hi) = one network V(x, w_hat, S)
+    over every S in the range (the approximator gets S as a sixth input, see MLPSettings): each
+    batch is split into ``cost_groups`` equal groups, each backed up at its own S drawn
+    log-uniformly from the range (Q and R stay the problem's; the policy depends on S/q only)."""
+    cost_groups: int = 8
+    """Distinct sampling costs per batch (and on the probe set) when ``sampling_cost_range`` is set."""
 
     def __post_init__(self) -> None:
         for name in ("batch_size", "max_steps", "patience", "probe_states", "properties_every", "checkpoint_every"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
+        object.__setattr__(self, "sampling_cost_range", tuple(float(v) for v in self.sampling_cost_range))
+        if self.sampling_cost_range and not (len(self.sampling_cost_range) == 2
+                                             and 0 < self.sampling_cost_range[0] < self.sampling_cost_range[1]
+                                             and math.isfinite(self.sampling_cost_range[1])):
+            raise ConfigError(f"sampling_cost_range must be () or (S_lo, S_hi) with 0 < S_lo < S_hi, "
+                              f"got {self.sampling_cost_range!r}")
+        if self.sampling_cost_range and self.baseline != "sampling_lower_bound":
+            raise ConfigError("a network conditioned on the sampling cost needs baseline 'sampling_lower_bound'")
+        if not isinstance(self.cost_groups, int) or self.cost_groups < 1:
+            raise ConfigError(f"cost_groups must be a positive integer, got {self.cost_groups!r}")
+        if not isinstance(self.evaluation_steps, int) or self.evaluation_steps < 0:
+            raise ConfigError(f"evaluation_steps must be an integer >= 0, got {self.evaluation_steps!r}")
         if not self.step_decay > 0:
             raise ConfigError(f"step_decay must be > 0, got {self.step_decay!r}")
         if self.baseline not in BASELINES:
@@ -127,9 +155,88 @@ class LowerBoundedValue:
         return LowerBoundedValue(self.inner.clone(), problem=self.predict.problem, tau_max=self.predict.tau_max)
 
 
+class SamplingCostConditionedValue:
+    """V(x, w_hat; S) = S V_lb1(w_hat) + inner(x, w_hat, S): one network for a range of sampling costs.
+
+    V_lb1 = 1 / (1 - gamma^tau_max) is the lower bound per unit S (V_lb is linear in S), so the
+    net learns only the excess, which stays of the order of the tracking cost at every S while V
+    itself spans S / (1 - gamma^tau_max) over the range. ``predict`` takes the usual (N, 5)
+    features and answers for the sampling cost of ``problem`` (a FlooredValue, so Bellman
+    operators and policies use it like any single-S network); :meth:`with_sampling_cost` binds
+    another S in the trained range (the controller's runtime ``sampling_cost``);
+    :meth:`fit_step` and :meth:`predict_conditioned` take (N, 6) rows whose last column is S.
+    """
+
+    def __init__(self, inner: ValueApproximator, *, problem: ProblemConfig, tau_max) -> None:
+        low, high = inner.settings.sampling_cost_range  # type: ignore[attr-defined]
+        self.sampling_cost_range = (float(low), float(high))
+        check_sampling_cost(problem.cost.sampling_cost, self.sampling_cost_range)
+        self.inner = inner
+        self.kind = inner.kind
+        self.problem = problem
+        sampling_cost = problem.cost.sampling_cost
+
+        def excess(features: np.ndarray) -> np.ndarray:
+            features = as_batch(features, 5, "features")
+            return inner.predict(np.column_stack([features, np.full(features.shape[0], sampling_cost)]))
+
+        self.predict = FlooredValue(excess, problem=problem, tau_max=tau_max)
+        self._unit = FlooredValue(excess, problem=_with_sampling_cost(problem, 1.0), tau_max=tau_max)
+
+    def with_sampling_cost(self, sampling_cost: float) -> "SamplingCostConditionedValue":
+        """The same network answering for another S (validated against the trained range); shares the weights."""
+        return SamplingCostConditionedValue(self.inner, problem=_with_sampling_cost(self.problem, sampling_cost),
+                                            tau_max=self.predict.tau_max)
+
+    def _floor(self, features: np.ndarray) -> np.ndarray:
+        return features[:, 5] * self._unit.lower_bound(features[:, 3:5])
+
+    def predict_conditioned(self, features: np.ndarray) -> np.ndarray:
+        """V at rows (N, 6) = (x1, x2, x3, v_r, w_r, S)."""
+        features = as_batch(features, 6, "features (x1, x2, x3, v_r, w_r, sampling cost)")
+        return self._floor(features) + self.inner.predict(features)
+
+    def fit_step(self, features: np.ndarray, targets: np.ndarray) -> float:
+        features = as_batch(features, 6, "features (x1, x2, x3, v_r, w_r, sampling cost)")
+        return self.inner.fit_step(features, np.asarray(targets, dtype=np.float64) - self._floor(features))
+
+    def state_dict(self):
+        return self.inner.state_dict()
+
+    def load_state_dict(self, state) -> None:
+        self.inner.load_state_dict(state)
+
+    def config(self) -> dict:
+        return self.inner.config()
+
+    def set_step_scale(self, scale: float) -> None:
+        self.inner.set_step_scale(scale)
+
+    def clone(self) -> "SamplingCostConditionedValue":
+        return SamplingCostConditionedValue(self.inner.clone(), problem=self.problem, tau_max=self.predict.tau_max)
+
+
+def check_sampling_cost(sampling_cost: float, trained_range: tuple[float, float]) -> float:
+    """``sampling_cost`` if it lies in the network's trained range, else ConfigError naming both."""
+    low, high = trained_range
+    if not (isinstance(sampling_cost, (int, float)) and math.isfinite(sampling_cost) and low <= sampling_cost <= high):
+        raise ConfigError(f"sampling_cost {sampling_cost!r} lies outside the range the value network was trained "
+                          f"for, [{low:g}, {high:g}]")
+    return float(sampling_cost)
+
+
+def _with_sampling_cost(problem: ProblemConfig, sampling_cost: float) -> ProblemConfig:
+    return dataclasses.replace(problem, cost=dataclasses.replace(problem.cost, sampling_cost=float(sampling_cost)))
+
+
 def with_baseline(inner: ValueApproximator, baseline: str, operator: BellmanOperator) -> ValueApproximator:
     if baseline not in BASELINES:
         raise ModelFileError(f"unknown value baseline {baseline!r} (known: {', '.join(BASELINES)})")
+    conditioned = bool(getattr(getattr(inner, "settings", None), "sampling_cost_range", ()))
+    if conditioned:
+        if baseline != "sampling_lower_bound":
+            raise ModelFileError("a network conditioned on the sampling cost needs the 'sampling_lower_bound' baseline")
+        return SamplingCostConditionedValue(inner, problem=operator.problem, tau_max=operator.tau_max)
     if baseline == "none":
         return inner
     return LowerBoundedValue(inner, problem=operator.problem, tau_max=operator.tau_max)
@@ -163,6 +270,64 @@ def bellman_targets(operator: BellmanOperator, features: np.ndarray, value: Valu
     return operator(features[:, :3], features[:, 3:], value.predict)
 
 
+def tau_max_policy_targets(operator: BellmanOperator, features: np.ndarray, value: ValueApproximator) -> np.ndarray:
+    """(T_{tau_max} V)(x) (N,): one backup of the policy that always waits tau_max(w_hat)."""
+    upper = operator.bounds(features[:, 3:])[1]
+    return operator.q_values(features[:, :3], features[:, 3:], upper[:, None], value.predict)[0][:, 0]
+
+
+class _Backups:
+    """Targets for a batch: one Bellman operator per sampling cost in it (one for a single-S network).
+
+    Rows (N, 5) are backed up at the problem's S; rows (N, 6) at the S of their last column
+    (a conditioned network), grouped by value (a batch holds ``cost_groups`` distinct costs).
+    """
+
+    def __init__(self, problem: ProblemConfig, tau_max, settings: BellmanSettings) -> None:
+        self.problem, self.tau_max, self.settings = problem, tau_max, settings
+        self._operators: dict[float, BellmanOperator] = {}
+
+    def operator(self, sampling_cost: float) -> BellmanOperator:
+        if sampling_cost not in self._operators:
+            if len(self._operators) > 64:  # fresh costs every step: keep the cache bounded
+                self._operators.clear()
+            self._operators[sampling_cost] = BellmanOperator(
+                problem=_with_sampling_cost(self.problem, sampling_cost), tau_max=self.tau_max, settings=self.settings)
+        return self._operators[sampling_cost]
+
+    def __call__(self, features: np.ndarray, value: ValueApproximator, *, evaluate_tau_max: bool = False
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """(targets (N,), tau* / tau_max (N,), NaN for tau_max-policy targets)."""
+        if features.shape[1] == 5:
+            groups = [(np.arange(features.shape[0]), self.problem.cost.sampling_cost, value)]
+        else:
+            costs = features[:, 5]
+            groups = [(np.flatnonzero(costs == cost), float(cost), value.with_sampling_cost(float(cost)))  # type: ignore[attr-defined]
+                      for cost in np.unique(costs)]
+        targets = np.empty(features.shape[0])
+        ratios = np.full(features.shape[0], np.nan)
+        for rows, cost, bound_value in groups:
+            operator = self.operator(cost)
+            states = features[rows, :5]
+            if evaluate_tau_max:
+                targets[rows] = tau_max_policy_targets(operator, states, bound_value)
+            else:
+                backup = bellman_targets(operator, states, bound_value)
+                targets[rows] = backup.value
+                ratios[rows] = backup.tau_star / backup.tau_max
+        return targets, ratios
+
+
+def with_sampling_costs(rng: np.random.Generator, features: np.ndarray, trained_range: tuple[float, ...],
+                        groups: int) -> np.ndarray:
+    """Features (N, 5) -> (N, 6) with a sixth column S: ``groups`` log-uniform costs, in equal blocks."""
+    if not trained_range:
+        return features
+    low, high = (math.log(v) for v in trained_range)
+    costs = np.exp(rng.uniform(low, high, groups))
+    return np.column_stack([features, costs[np.arange(features.shape[0]) * groups // features.shape[0]]])
+
+
 def _summarise_properties(records: list[dict]) -> dict:
     if not records:
         return {}
@@ -189,30 +354,41 @@ def train_value_function(
     """
     rng = np.random.default_rng(config.seed)
     operator = BellmanOperator(problem=problem, tau_max=tau_max, settings=config.bellman)
-    value = with_baseline(make_approximator(config.approximator, domain=problem.domain, rng=rng), config.baseline, operator)
-    probe = sample_states(rng, config.probe_states, problem, config)
+    approximator_config = dict(config.approximator)
+    if config.sampling_cost_range:
+        approximator_config["sampling_cost_range"] = list(config.sampling_cost_range)
+    value = with_baseline(make_approximator(approximator_config, domain=problem.domain, rng=rng), config.baseline, operator)
+    conditioned = isinstance(value, SamplingCostConditionedValue)
+    backups = _Backups(problem, tau_max, config.bellman)
+    probe = with_sampling_costs(rng, sample_states(rng, config.probe_states, problem, config),
+                                config.sampling_cost_range, config.cost_groups)
+    predict = value.predict_conditioned if conditioned else value.predict
     state = {"step": 0, "below": 0, "elapsed": 0.0, "history": {"change": [], "loss": []}, "properties": []}
     if resume:
         if checkpoint is None or not checkpoint.exists():
             raise ModelFileError(f"cannot resume: no checkpoint at {checkpoint}")
         state = _load_training_state(checkpoint, value, rng, config)
-    previous = value.predict(probe)
+    previous = predict(probe)
     started = time.perf_counter() - state["elapsed"]
     change = math.inf
     while state["step"] < config.max_steps and state["below"] < config.patience:
-        features = sample_states(rng, config.batch_size, problem, config)
-        targets = bellman_targets(operator, features, value).value
-        measure = (state["step"] + 1) % config.properties_every == 0
-        value.set_step_scale(1.0 / (1.0 + state["step"] / config.step_decay))
+        features = with_sampling_costs(rng, sample_states(rng, config.batch_size, problem, config),
+                                       config.sampling_cost_range, config.cost_groups)
+        evaluating = state["step"] < config.evaluation_steps
+        targets = backups(features, value, evaluate_tau_max=evaluating)[0]
+        schedule_step = state["step"] - (0 if evaluating else config.evaluation_steps)
+        # The Desired Properties probe single-S networks (5 features) only.
+        measure = not conditioned and (state["step"] + 1) % config.properties_every == 0
+        value.set_step_scale(1.0 / (1.0 + schedule_step / config.step_decay))
         before = value.clone() if measure else None
         loss = value.fit_step(features, targets)
         if measure:
             state["properties"].append(desired_properties(before, value, features[0], float(targets[0]),
                                                           domain=problem.domain, rng=rng))
-        current = value.predict(probe)
+        current = predict(probe)
         change = float(np.max(np.abs(current - previous)))
         previous = current
-        state["below"] = state["below"] + 1 if change < config.epsilon else 0
+        state["below"] = state["below"] + 1 if change < config.epsilon and not evaluating else 0
         state["step"] += 1
         state["history"]["change"].append(change)
         state["history"]["loss"].append(float(loss))
@@ -222,8 +398,8 @@ def train_value_function(
         if progress is not None:
             progress(state["step"], change, float(loss))
     wall_time = time.perf_counter() - started
-    residual = bellman_targets(operator, probe, value)
-    gap = residual.value - value.predict(probe)
+    residual_value, tau_ratio = backups(probe, value)
+    gap = residual_value - predict(probe)
     return TrainingResult(
         approximator=value,
         converged=state["below"] >= config.patience,
@@ -233,12 +409,12 @@ def train_value_function(
         bellman_residual={
             "sup": float(np.max(np.abs(gap))),
             "mean_abs": float(np.mean(np.abs(gap))),
-            "relative_sup": float(np.max(np.abs(gap) / np.abs(residual.value))),
+            "relative_sup": float(np.max(np.abs(gap) / np.abs(residual_value))),
             "probe_states": int(probe.shape[0]),
             "tau_star_over_tau_max": {
-                "median": float(np.median(residual.tau_star / residual.tau_max)),
-                "p10": float(np.percentile(residual.tau_star / residual.tau_max, 10)),
-                "p90": float(np.percentile(residual.tau_star / residual.tau_max, 90)),
+                "median": float(np.median(tau_ratio)),
+                "p10": float(np.percentile(tau_ratio, 10)),
+                "p90": float(np.percentile(tau_ratio, 90)),
             },
         },
         desired_properties=_summarise_properties(state["properties"]),
