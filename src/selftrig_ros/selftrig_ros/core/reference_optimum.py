@@ -531,21 +531,42 @@ def box_sensitivity(problem: ProblemConfig, tau_max, w_hat, grid_spec: GridSpec,
 class ClosedLoopResult:
     """Closed loop of one policy on the segment model (exact state, e_w drawn per interval).
 
-    cost : (episodes,) discounted cost from t = 0 to the horizon (running + S per transmission);
+    cost : (episodes,) discounted cost from t = 0 to the horizon: tracking_cost + S x
+        discounted_transmissions;
+    tracking_cost : (episodes,) discounted integral of x'Qx + u'Ru (does not depend on S);
+    feedforward_cost : (episodes,) the part of it no sampling policy can change: the discounted
+        integral of w_hat' R w_hat, the input cost of following the reference at zero error;
+    discounted_transmissions : (episodes,) sum over transmissions of the discount at t_i
+        (gamma^t_i per second, or gamma^i per transmission);
     tau_ratio : (transmissions,) every chosen tau / tau_max, all episodes pooled;
     transmission_rate : (episodes,) transmissions per second.
     """
 
     cost: np.ndarray
+    tracking_cost: np.ndarray
+    feedforward_cost: np.ndarray
+    discounted_transmissions: np.ndarray
     tau_ratio: np.ndarray
     transmission_rate: np.ndarray
 
+    def cost_at(self, sampling_cost: float) -> np.ndarray:
+        """(episodes,) the same trajectories' discounted cost had each transmission cost ``sampling_cost``."""
+        return self.tracking_cost + sampling_cost * self.discounted_transmissions
+
     def summary(self) -> dict:
         p10, p50, p90 = np.percentile(self.tau_ratio, [10, 50, 90])
-        half = 1.96 * float(np.std(self.cost, ddof=1)) / math.sqrt(self.cost.size) if self.cost.size > 1 else math.nan
-        return {"cost_mean": float(np.mean(self.cost)), "cost_ci95": half,
+        return {"cost_mean": float(np.mean(self.cost)), "cost_ci95": ci95_half_width(self.cost),
+                "tracking_cost_mean": float(np.mean(self.tracking_cost)),
+                "tracking_cost_ci95": ci95_half_width(self.tracking_cost),
+                "feedforward_cost_mean": float(np.mean(self.feedforward_cost)),
                 "tau_over_tau_max": {"p10": float(p10), "p50": float(p50), "p90": float(p90)},
                 "transmissions_per_second": float(np.mean(self.transmission_rate)), "episodes": int(self.cost.size)}
+
+
+def ci95_half_width(samples: np.ndarray) -> float:
+    """Half width of the normal 95 % confidence interval of the mean of ``samples`` (NaN below 2)."""
+    samples = np.asarray(samples, dtype=np.float64)
+    return 1.96 * float(np.std(samples, ddof=1)) / math.sqrt(samples.size) if samples.size > 1 else math.nan
 
 
 def segment_closed_loop(problem: ProblemConfig, tau_max, w_hat, interval: Callable[[np.ndarray], np.ndarray], *,
@@ -573,8 +594,11 @@ def segment_closed_loop(problem: ProblemConfig, tau_max, w_hat, interval: Callab
     streams = [np.random.default_rng([seed, k]) for k in range(episodes)]
     x = np.tile(np.asarray(initial_error, dtype=np.float64), (episodes, 1))
     t = np.zeros(episodes)
-    cost = np.zeros(episodes)
+    tracking = np.zeros(episodes)
+    feedforward = np.zeros(episodes)
+    transmissions = np.zeros(episodes)
     count = np.zeros(episodes)
+    feedforward_rate = float(w_hat ** 2 @ np.asarray(problem.cost.r))
     ratios: list[np.ndarray] = []
     active = np.ones(episodes, dtype=bool)
     while active.any():
@@ -583,12 +607,21 @@ def segment_closed_loop(problem: ProblemConfig, tau_max, w_hat, interval: Callab
         e_w = np.array([streams[k].uniform(-1.0, 1.0, 2) for k in rows]) * half
         u = control_law(x[rows], references[rows], problem.gains)
         running, x_end = interval_outcome(x[rows], u, references[rows] - e_w, tau, problem.cost)
-        discount = operator.discount(t[rows]) if problem.cost.discounting == "smdp" else problem.cost.gamma ** count[rows]
-        cost[rows] += discount * (running + problem.cost.sampling_cost)
+        if problem.cost.discounting == "smdp":
+            discount = operator.discount(t[rows])
+            log_gamma = problem.cost.log_gamma
+            feedforward[rows] += discount * feedforward_rate * np.expm1(log_gamma * tau) / log_gamma
+        else:
+            discount = problem.cost.gamma ** count[rows]
+            feedforward[rows] += discount * feedforward_rate * tau
+        tracking[rows] += discount * running
+        transmissions[rows] += discount
         x[rows] = x_end
         x[rows, 2] = wrap_angle(x_end[:, 2])
         t[rows] += tau
         count[rows] += 1
         ratios.append(tau / upper)
         active[rows] = t[rows] < horizon
-    return ClosedLoopResult(cost=cost, tau_ratio=np.concatenate(ratios), transmission_rate=count / t)
+    return ClosedLoopResult(cost=tracking + problem.cost.sampling_cost * transmissions, tracking_cost=tracking,
+                            feedforward_cost=feedforward, discounted_transmissions=transmissions,
+                            tau_ratio=np.concatenate(ratios), transmission_rate=count / t)
