@@ -51,9 +51,9 @@ def value_function(problem: ProblemConfig, tau_max) -> tuple[callable, str]:
     """The trained network models/value_net.pt when present, else :func:`quadratic_bowl`; and which."""
     path = default_models_dir() / "value_net.pt"
     if path.exists():
-        from selftrig_ros.core.value_iteration import load_value_function
+        from selftrig_ros.core.models import load_value_network
 
-        network, _ = load_value_function(path, problem=problem, tau_max=tau_max)
+        network, _ = load_value_network(path, problem, tau_max)
         return network.predict, f"trained network {path.name}"
     return quadratic_bowl, "quadratic bowl 50 + 20 (x1^2 + x2^2) + 5 x3^2 (models/value_net.pt missing)"
 

@@ -41,9 +41,9 @@ def value_network(problem: ProblemConfig, tau_max):
     """(approximator, description): models/value_net.pt if present, else a seeded fresh MLP."""
     path = default_models_dir() / "value_net.pt"
     if path.exists():
-        from selftrig_ros.core.value_iteration import load_value_function
+        from selftrig_ros.core.models import load_value_network
 
-        network, _ = load_value_function(path, problem=problem, tau_max=tau_max)
+        network, _ = load_value_network(path, problem, tau_max)
         return network, f"trained network {path.name}"
     network = make_approximator({"kind": "mlp"}, domain=problem.domain, rng=np.random.default_rng(1))
     return network, "freshly initialised MLP (models/value_net.pt missing)"

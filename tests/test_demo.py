@@ -19,7 +19,7 @@ from selftrig_ros.core.evaluation import summarise
 from selftrig_ros.core.policies import make_policy
 from selftrig_ros.core.simulation import EpisodeConfig, simulate_episode
 from selftrig_ros.core.taumax import make_tau_max
-from selftrig_ros.core.value_iteration import load_value_function
+from selftrig_ros.core.models import load_value_network
 
 pytestmark = pytest.mark.graph
 DOMAIN_ID = 39
@@ -62,7 +62,7 @@ def test_recorded_cost_lies_in_the_simulators_monte_carlo_band(demo_run):
     _, summary = demo_run
     problem = ProblemConfig()
     tau_max = make_tau_max("lmi", problem)
-    value, _ = load_value_function(REPO / "models" / "value_net.pt", problem=problem, tau_max=tau_max)
+    value, _ = load_value_network(REPO / "models" / "value_net.pt", problem, tau_max)
     policy = make_policy("adp", problem=problem, tau_max=tau_max, value_fn=value.predict)
     costs = [simulate_episode(problem=problem, policy=policy, config=EpisodeConfig(), seed=seed).cost.discounted_cost
              for seed in range(30)]

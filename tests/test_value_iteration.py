@@ -13,7 +13,8 @@ import torch
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ModelFileError
 from selftrig_ros.core.taumax import ConstantTauMax
-from selftrig_ros.core.value_iteration import TrainingConfig, load_value_function, train_value_function
+from selftrig_ros.core.models import load_value_network
+from selftrig_ros.core.value_iteration import TrainingConfig, train_value_function
 
 PROBLEM = ProblemConfig()
 TAU_MAX = ConstantTauMax(problem=PROBLEM, value=0.5)
@@ -96,7 +97,7 @@ def test_cli_train_quick_then_decide_prints_a_bounded_interval(tmp_path):
 def test_a_network_trained_for_another_tau_max_is_refused(tmp_path):
     assert run_cli("train", "--quick", "--out", str(tmp_path), "--tau-max", "constant:0.5").returncode == 0
     with pytest.raises(ModelFileError, match="tau_max"):
-        load_value_function(tmp_path / "value_net.pt", problem=PROBLEM, tau_max=ConstantTauMax(problem=PROBLEM, value=0.4))
+        load_value_network(tmp_path / "value_net.pt", PROBLEM, ConstantTauMax(problem=PROBLEM, value=0.4))
     decided = run_cli("decide", "1", "-1", "0.3", "--ref", "1", "1", "--model", str(tmp_path / "value_net.pt"),
                       "--tau-max", "constant:0.4")
     assert decided.returncode == 2 and "Traceback" not in decided.stderr
@@ -111,7 +112,7 @@ def test_shipped_network_meets_the_stopping_rule_and_is_close_to_the_grid_optimu
 
     reference = json.loads((Path(__file__).parents[1] / "docs" / "results" / "optimum.json").read_text())
     tau_max = make_tau_max("lmi", PROBLEM)
-    value, card = load_value_function(default_models_dir() / "value_net.pt", problem=PROBLEM, tau_max=tau_max)
+    value, card = load_value_network(default_models_dir() / "value_net.pt", PROBLEM, tau_max)
     assert card["converged"] and card["steps"] <= card["training"]["max_steps"]
     states = np.array(reference["states"])
     features = np.column_stack([states, np.tile(reference["segment"], (states.shape[0], 1))])

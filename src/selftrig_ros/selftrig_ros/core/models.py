@@ -12,8 +12,10 @@ from pathlib import Path
 from typing import Iterable
 
 from selftrig_ros.core.config import ProblemConfig
-from selftrig_ros.core.errors import ModelFileError
+from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.paths import VALUE_NET_FILE, default_value_net_path
+
+SAMPLING_COST_PATH = "problem.cost.sampling_cost"
 
 __all__ = ["VALUE_NET_FILE", "default_value_net_path", "limit_torch_threads", "load_value_network",
            "load_value_network_if_present"]
@@ -42,7 +44,10 @@ def load_value_network(path: Path | None, problem: ProblemConfig, tau_max=None, 
     Returns
     -------
     (approximator, card): ``approximator.predict(features (N, 5)) -> (N,)`` with the card's value
-    baseline applied, and the model card.
+    baseline applied, and the model card. A network conditioned on the sampling cost (its card's
+    training section holds ``sampling_cost_range``) is returned as a
+    ``SamplingCostConditionedValue`` bound to ``problem.cost.sampling_cost``, which must lie in
+    that range; any other network must have been trained for exactly that sampling cost.
 
     Raises
     ------
@@ -61,9 +66,22 @@ def load_value_network(path: Path | None, problem: ProblemConfig, tau_max=None, 
         from selftrig_ros.core.problem import build_tau_max
 
         tau_max = build_tau_max(problem)
-    inner, card = load_checkpoint(path, expected=expected_card(problem, tau_max), ignore=ignore)
+    # The sampling cost is compared below, once the card says whether the network is
+    # conditioned on it (then the card holds a range, checked by SamplingCostConditionedValue).
+    caller_ignores_cost = SAMPLING_COST_PATH in set(ignore)
+    inner, card = load_checkpoint(path, expected=expected_card(problem, tau_max),
+                                  ignore=set(ignore) | {SAMPLING_COST_PATH})
+    trained_range = (card.get("training") or {}).get("sampling_cost_range") or []
+    if not trained_range and not caller_ignores_cost:
+        stated = ((card.get("problem") or {}).get("cost") or {}).get("sampling_cost")
+        if stated != problem.cost.sampling_cost:
+            raise ModelFileError(f"model card {path.with_suffix('.json')} does not match: {SAMPLING_COST_PATH}: "
+                                 f"card {stated!r}, expected {problem.cost.sampling_cost!r}")
     operator = BellmanOperator(problem=problem, tau_max=tau_max)
-    return with_baseline(inner, card.get("value_baseline", "none"), operator), card
+    try:
+        return with_baseline(inner, card.get("value_baseline", "none"), operator), card
+    except ConfigError as exc:  # a conditioned network asked for an S outside its range
+        raise ModelFileError(f"{path}: {exc}") from exc
 
 
 def load_value_network_if_present(path: Path | None, problem: ProblemConfig, tau_max=None):

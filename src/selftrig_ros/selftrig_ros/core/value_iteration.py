@@ -126,7 +126,7 @@ class LowerBoundedValue:
     Implements the ValueApproximator protocol by delegation; ``predict`` is a
     :class:`~selftrig_ros.core.bellman.FlooredValue`, so Bellman operators for the same problem
     and tau_max provider skip the per-successor lookup of V_lb. The saved state and config are
-    the inner approximator's (the model card records the baseline, see :func:`load_value_function`).
+    the inner approximator's (the model card records the baseline, see core.models.load_value_network).
     """
 
     def __init__(self, inner: ValueApproximator, *, problem: ProblemConfig, tau_max) -> None:
@@ -487,12 +487,3 @@ def model_card(*, problem: ProblemConfig, tau_max, config: TrainingConfig, resul
         "wall_time_s": result.wall_time,
         "torch_version": torch.__version__,
     }
-
-
-def load_value_function(path: Path, *, problem: ProblemConfig, tau_max) -> tuple[ValueApproximator, dict]:
-    """Load a trained value network, refusing one trained for another problem or tau_max."""
-    from selftrig_ros.core.artifacts import load_checkpoint
-
-    inner, card = load_checkpoint(Path(path), expected=expected_card(problem, tau_max))
-    operator = BellmanOperator(problem=problem, tau_max=tau_max)
-    return with_baseline(inner, card.get("value_baseline", "none"), operator), card
