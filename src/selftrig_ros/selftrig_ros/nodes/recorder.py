@@ -24,7 +24,6 @@ import time
 from dataclasses import dataclass
 from typing import Sequence
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import ParameterException
@@ -34,7 +33,7 @@ from rclpy.parameter import Parameter
 
 from selftrig_ros.bagio import BagWriter, is_storable_type
 from selftrig_ros.core.errors import ConfigError, SelftrigError
-from selftrig_ros.nodes.common import init_without_signal_handlers, stop_requested, topic_qos
+from selftrig_ros.nodes.common import init_without_signal_handlers, shutdown, spin_until_stopped, topic_qos
 from selftrig_ros.topics import TOPICS, message_class, topic_spec, type_name_to_class_path
 
 NODE_NAME = "recorder"
@@ -196,26 +195,25 @@ def run(args: list[str] | None = None, *, parameter_overrides: Sequence[Paramete
 
     Shared by the ``recorder`` executable and ``selftrig record``.
     """
-    # SIGINT and SIGTERM end the loop between bounded spins, never inside a write; the bag is
-    # closed in ``finally`` (see nodes.common.install_stop_signals).
-    init_without_signal_handlers(args)
+    # SIGINT and SIGTERM end the loop between bounded spins, never inside a write, and also
+    # during start-up, where the bag is being created, they only set the flag; the bag is closed
+    # in ``finally`` (see nodes.common.install_stop_signals and nodes.common.shutdown).
     node: RecorderNode | None = None
+    executor: SingleThreadedExecutor | None = None
     deadline = math.inf if duration_s is None else time.monotonic() + duration_s
     try:
+        init_without_signal_handlers(args, interrupt_startup=False)
         node = RecorderNode(parameter_overrides=parameter_overrides)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and time.monotonic() < deadline and not stop_requested():
-            executor.spin_once(timeout_sec=min(0.2, max(0.0, deadline - time.monotonic())))
+        spin_until_stopped(executor, deadline=deadline)
     except ExternalShutdownException:
         pass
     except (SelftrigError, ValueError) as exc:
         print(f"{NODE_NAME}: rejected: {exc}", file=sys.stderr)
         return 1
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown(executor, node)
     return 0
 
 
