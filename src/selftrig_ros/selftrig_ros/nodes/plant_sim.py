@@ -67,7 +67,6 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
@@ -78,7 +77,7 @@ from selftrig_ros.core.sensor import Sensor
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, ConfiguredNode,
                                        MessageGate, ParameterError, RunComplete, all_readers_matched, param,
                                        pose_values, quaternion_to_yaw, run_node, stamp_ns, to_stamp, topic_qos,
-                                       twist_values, yaw_to_quaternion)
+                                       twist_values, wait_for_all_acked, yaw_to_quaternion)
 
 LOST_TOPIC = "selftrig/transmission_lost"
 TRUE_ERROR_TOPIC = "selftrig/true_error"
@@ -481,8 +480,8 @@ class PlantSim(ConfiguredNode):
         self.diagnostics.publish()
         self.finished = True
         self._timer.cancel()
-        for publisher in (self._clock_pub, self._robot_pub):
-            publisher.wait_for_all_acked(Duration(seconds=2.0))
+        # Bounded (as the two 2 s waits it replaces) and ended by SIGINT/SIGTERM at once.
+        wait_for_all_acked((self._clock_pub, self._robot_pub), timeout=4.0)
         self.get_logger().info(f"duration {self.config.duration:g} s reached after "
                                f"{len(self.transmissions)} transmissions")
         raise RunComplete()
