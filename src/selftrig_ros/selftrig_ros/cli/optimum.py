@@ -20,13 +20,26 @@ def _floats(text: str, count: int, name: str) -> tuple:
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("optimum", help="grid reference optimum of a segment and policy suboptimality",
-                                   description="Value iteration on a fine (x1, x2, x3) grid for one constant reference, "
-                                               "then the relative excess cost of the tau_max and ADP policies.")
+                                   description="Policy iteration on a (x1, x2, x3) grid for one constant reference; "
+                                               "the excess cost of the tau_max and ADP policies at reported states "
+                                               "(exact policy evaluation on the grid) and in closed loop (the "
+                                               "segment model simulated on common random numbers).")
     parser.add_argument("--segment", default="1,1", help="transmitted reference V,W of the segment (default: 1,1)")
     parser.add_argument("--model", type=Path, default=None, help=f"value network (default: models/{VALUE_NET_FILE})")
-    parser.add_argument("--grid", default="41,41,32", help="nodes along x1,x2,x3 (default: 41,41,32)")
-    parser.add_argument("--box", type=float, default=8.0, help="half width of the x1, x2 box [m] (default: 8)")
+    parser.add_argument("--grid", default="25,25,24", help="nodes along x1,x2,x3 (default: 25,25,24)")
+    parser.add_argument("--box", type=float, default=4.0, help="half width of the x1, x2 box [m] (default: 4)")
+    parser.add_argument("--position-scale", type=float, default=0.3,
+                        help="x1, x2 nodes uniform in asinh(x / S) [m]; 0 = uniform (default: 0.3)")
+    parser.add_argument("--heading-scale", type=float, default=2.0,
+                        help="x3 nodes pi sinh(a u) / sinh(a), u uniform; 0 = uniform (default: 2)")
+    parser.add_argument("--refine", default=None,
+                        help="spacing study: comma-separated refinement factors of --grid, e.g. 1,1.5,2 (each level "
+                             "warm-started from the last; the finest is the reference)")
     parser.add_argument("--tol", type=float, default=1e-3, help="stop when sup |M V - V| < TOL (default: 1e-3)")
+    parser.add_argument("--episodes", type=int, default=200,
+                        help="closed-loop episodes per policy on the segment model (0 = skip; default: 200)")
+    parser.add_argument("--periods", default="0.2,0.3,0.4,0.5,0.6",
+                        help="periods [s] of the periodic policies in the closed-loop comparison")
     parser.add_argument("--box-check", default=None,
                         help="comma-separated smaller box half widths solved at the same spacing (sensitivity)")
     parser.add_argument("--json", type=Path, default=None, help="write the full report here")
@@ -39,35 +52,60 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from selftrig_ros.core import reference_optimum as ro
+    from selftrig_ros.core.errors import ConfigError
     from selftrig_ros.core.models import limit_torch_threads, load_value_network_if_present
+    from selftrig_ros.core.policies import AdpPolicy
     from selftrig_ros.core.problem import build_tau_max
 
     problem = problem_from_args(args)
     limit_torch_threads()
     segment = np.asarray(_floats(args.segment, 2, "segment"))
     shape = tuple(int(v) for v in _floats(args.grid, 3, "grid"))
-    spec = ro.GridSpec(shape=shape, half_width=args.box)
+    periods = _floats(args.periods, len(args.periods.split(",")), "periods")
+    if args.episodes < 0 or args.episodes == 1:
+        raise ConfigError(f"--episodes must be 0 (skip) or >= 2, got {args.episodes}")
+    spec = ro.GridSpec(shape=shape, half_width=args.box, position_scale=args.position_scale,
+                       heading_scale=args.heading_scale)
     tau_max = build_tau_max(problem)
     value, model_path = load_value_network_if_present(args.model, problem, tau_max)
     value_net = None if value is None else value.predict
-
-    with tqdm(desc="backups", unit="backup") as bar:
-        def progress(iteration: int, residual: float) -> None:
-            bar.update(1)
-            bar.set_postfix(residual=f"{residual:.3g}")
-
-        solution = ro.solve(problem, tau_max, segment, spec, args.tol, progress=progress)
     states = ro.segment_states()
+
+    spacing = None
+    if args.refine:
+        factors = [float(f) for f in args.refine.split(",")]
+        spacing, solution = ro.spacing_study(problem, tau_max, segment, spec, factors, states, tol=args.tol,
+                                             episodes=max(args.episodes, 2), progress=lambda text: print(text, flush=True))
+        spec = solution.grid_spec
+    else:
+        with tqdm(desc="backups", unit="backup") as bar:
+            def progress(iteration: int, residual: float) -> None:
+                bar.update(1)
+                bar.set_postfix(residual=f"{residual:.3g}")
+
+            solution = ro.solve(problem, tau_max, segment, spec, args.tol, progress=progress)
     report = ro.compare_to_reference(problem, tau_max, value_net, solution, states, tol=args.tol)
     report["solver"] = {
         "grid": list(spec.shape), "box_half_width": spec.half_width, "spacing": list(spec.spacing),
+        "largest_spacing": list(spec.largest_spacing), "position_scale": spec.position_scale,
+        "heading_scale": spec.heading_scale,
         "method": solution.method, "iterations": solution.iterations, "residual": solution.residual,
         "residual_history": solution.residual_history, "converged": solution.converged, "tol": args.tol,
         "clipped_fraction": solution.clipped_fraction, "wall_time_s": solution.wall_time,
         "minimiser_miss_history": solution.extra["minimiser_miss_history"],
         "settings": dataclasses.asdict(solution.settings),
     }
+    report["problem"] = problem.to_dict()
     report["model"] = model_path if value_net is not None else None
+    report["spacing_study"] = spacing
+    if args.episodes:
+        bound = solution.tau_max_value
+        rules = {"tau_max": lambda x: np.full(x.shape[0], bound)}
+        rules |= {f"periodic_{period:g}": (lambda x, period=period: np.full(x.shape[0], period)) for period in periods}
+        if value_net is not None:
+            adp = AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value_net)
+            rules["adp"] = lambda x: adp.intervals(x, np.tile(segment, (x.shape[0], 1)))[0]
+        report["closed_loop"] = ro.closed_loop_comparison(problem, tau_max, solution, rules, episodes=args.episodes)
     if args.box_check:
         widths = [float(w) for w in args.box_check.split(",")] + [spec.half_width]
         report["box_sensitivity"] = ro.box_sensitivity(problem, tau_max, segment, spec, widths, states, args.tol)
@@ -93,6 +131,25 @@ def run(args: argparse.Namespace) -> int:
         print(f"value gap |V_net - V*| / V*: mean {100 * gap['mean']:.3f} %, max {100 * gap['max']:.3f} %")
         print(f"target ADP within 3 % of the optimum (max over states): {'met' if adp <= 0.03 else 'NOT met'} "
               f"({100 * adp:.3f} %)")
+    if spacing is not None:
+        for level in spacing["levels"]:
+            print(f"spacing study: grid {tuple(level['shape'])}, smallest spacing {level['spacing'][0]:.3f} m / "
+                  f"{level['spacing'][2]:.3f} rad: mean V* at the states {np.mean(level['value']):.4f}, closed-loop "
+                  f"J {level['closed_loop']['cost_mean']:.4f} +- {level['closed_loop']['cost_ci95']:.4f}")
+        print(f"last refinement changed V* at the states by <= {100 * spacing['value_change']:.2f} % and the "
+              f"optimum's closed-loop J by {100 * spacing['closed_loop_change']:.2f} %")
+    if "closed_loop" in report:
+        loop = report["closed_loop"]
+        optimum = loop["optimum"]
+        print(f"closed loop on the segment model ({loop['episodes']} episodes, {loop['horizon_s']:g} s, common random "
+              f"numbers; feed-forward input cost {optimum['feedforward_cost_mean']:.3f} of every J):")
+        print(f"{'policy':<14} {'J':>9} {'+-95%':>7} {'vs optimum %':>13} {'tx/s':>6} {'tau/tau_max p10/50/90':>22}")
+        for name, entry in [("optimum", optimum | {"excess_over_optimum": 0.0, "excess_ci95": 0.0})] + \
+                list(loop["policies"].items()):
+            ratio = entry["tau_over_tau_max"]
+            print(f"{name:<14} {entry['cost_mean']:>9.4f} {entry['cost_ci95']:>7.4f} "
+                  f"{100 * entry['excess_over_optimum']:>+8.2f}+-{100 * entry['excess_ci95']:<4.2f} "
+                  f"{entry['transmissions_per_second']:>6.2f} {ratio['p10']:>8.2f}/{ratio['p50']:.2f}/{ratio['p90']:.2f}")
     if "box_sensitivity" in report:
         box = report["box_sensitivity"]
         for width, diff, clip in zip(box["half_widths"], box["max_relative_difference"], box["clipped_fraction"]):

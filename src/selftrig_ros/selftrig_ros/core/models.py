@@ -13,12 +13,12 @@ from typing import Iterable
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError, ModelFileError
-from selftrig_ros.core.paths import VALUE_NET_FILE, default_value_net_path
+from selftrig_ros.core.paths import VALUE_NET_FILE, default_models_dir, default_value_net_path
 
 SAMPLING_COST_PATH = "problem.cost.sampling_cost"
 
 __all__ = ["VALUE_NET_FILE", "default_value_net_path", "limit_torch_threads", "load_value_network",
-           "load_value_network_if_present"]
+           "load_value_network_if_present", "find_value_network"]
 
 
 def limit_torch_threads() -> None:
@@ -34,7 +34,8 @@ def load_value_network(path: Path | None, problem: ProblemConfig, tau_max=None, 
 
     Parameters
     ----------
-    path : the ``.pt`` checkpoint; None = <models dir>/value_net.pt (:func:`default_value_net_path`).
+    path : the ``.pt`` checkpoint; None = the shipped network whose card matches the problem
+        (:func:`find_value_network`).
     problem : the problem the network must have been trained for (the card's ``problem`` entry).
     tau_max : provider the card's ``tau_max`` entry must describe; None = the one
         ``problem.tau_max`` names (core.problem.build_tau_max).
@@ -59,13 +60,18 @@ def load_value_network(path: Path | None, problem: ProblemConfig, tau_max=None, 
     from selftrig_ros.core.value_iteration import expected_card, with_baseline
 
     limit_torch_threads()
-    path = default_value_net_path() if path is None else Path(path)
-    if not path.is_file():
-        raise ModelFileError(f"model file {path} does not exist")
     if tau_max is None:
         from selftrig_ros.core.problem import build_tau_max
 
         tau_max = build_tau_max(problem)
+    if path is None:
+        path = find_value_network(problem, tau_max)
+        if path is None:
+            raise ModelFileError(f"no value network in {default_models_dir()} was trained for this problem "
+                                 "(train one with `selftrig train --config ...` or pass a model path)")
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"model file {path} does not exist")
     # The sampling cost is compared below, once the card says whether the network is
     # conditioned on it (then the card holds a range, checked by SamplingCostConditionedValue).
     caller_ignores_cost = SAMPLING_COST_PATH in set(ignore)
@@ -84,13 +90,48 @@ def load_value_network(path: Path | None, problem: ProblemConfig, tau_max=None, 
         raise ModelFileError(f"{path}: {exc}") from exc
 
 
+def find_value_network(problem: ProblemConfig, tau_max) -> Path | None:
+    """The shipped network for ``problem``: the first ``*.pt`` in the models directory whose card matches.
+
+    Networks trained for exactly this problem come first (``value_net.pt`` before the others,
+    then by name), networks conditioned on the sampling cost (whose range holds the problem's S)
+    after them. None when no card matches.
+    """
+    import json
+
+    candidates = []
+    for network in default_models_dir().glob("*.pt"):
+        card = network.with_suffix(".json")
+        if network.name.endswith(".training.pt") or not card.is_file():
+            continue
+        try:
+            conditioned = bool((json.loads(card.read_text()).get("training") or {}).get("sampling_cost_range"))
+        except (OSError, ValueError, AttributeError):
+            continue
+        candidates.append((conditioned, network.name != VALUE_NET_FILE, network.name, network))
+    for *_, network in sorted(candidates):
+        try:
+            load_value_network(network, problem, tau_max)
+        except ModelFileError:
+            continue
+        return network
+    return None
+
+
 def load_value_network_if_present(path: Path | None, problem: ProblemConfig, tau_max=None):
-    """(approximator, path text), or (None, note) when ``path`` is None and the default file is absent.
+    """(approximator, path text), or (None, note) when ``path`` is None and no shipped network matches.
 
     An explicit ``path`` that is missing or bad is an error, like :func:`load_value_network`;
     only the *default* network may be absent (commands then run without it and say so).
     """
-    if path is None and not default_value_net_path().is_file():
-        return None, f"no value function at {default_value_net_path()} (train one or pass --model PATH)"
+    if tau_max is None:
+        from selftrig_ros.core.problem import build_tau_max
+
+        tau_max = build_tau_max(problem)
+    if path is None:
+        path = find_value_network(problem, tau_max)
+        if path is None:
+            return None, (f"no value network in {default_models_dir()} was trained for this problem "
+                          "(train one with `selftrig train --config ...` or pass --model PATH)")
     approximator, _card = load_value_network(path, problem, tau_max)
-    return approximator, str(default_value_net_path() if path is None else path)
+    return approximator, str(path)

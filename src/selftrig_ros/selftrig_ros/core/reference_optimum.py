@@ -122,13 +122,13 @@ class GridSpec:
         return np.stack([g.ravel() for g in grids], axis=1)
 
     def with_half_width(self, half_width: float) -> "GridSpec":
-        """A uniform grid with the same spacing over another box (node counts rounded to keep it)."""
-        if self.position_scale:
-            raise ConfigError("with_half_width keeps a uniform spacing; it is not defined for a warped grid")
+        """A grid with the same spacing over another box (node counts rounded to keep it; on a
+        warped grid the same step in asinh(x / s), hence the same spacing at every |x|)."""
         n1, n2, n3 = self.shape
-        scale = half_width / self.half_width
+        s = self.position_scale
+        scale = (math.asinh(half_width / s) / math.asinh(self.half_width / s)) if s else half_width / self.half_width
         return GridSpec(shape=(round((n1 - 1) * scale) + 1, round((n2 - 1) * scale) + 1, n3), half_width=half_width,
-                        heading_scale=self.heading_scale)
+                        position_scale=s, heading_scale=self.heading_scale)
 
     def refined(self, factor: float) -> "GridSpec":
         """The same box and warps with every spacing divided by about ``factor`` (spacing studies)."""
@@ -625,3 +625,71 @@ def segment_closed_loop(problem: ProblemConfig, tau_max, w_hat, interval: Callab
     return ClosedLoopResult(cost=tracking + problem.cost.sampling_cost * transmissions, tracking_cost=tracking,
                             feedforward_cost=feedforward, discounted_transmissions=transmissions,
                             tau_ratio=np.concatenate(ratios), transmission_rate=count / t)
+
+
+def closed_loop_comparison(problem: ProblemConfig, tau_max, solution: GridSolution, policies: dict[str, Callable], *,
+                           episodes: int = 200, horizon: float = 120.0, seed: int = 0) -> dict:
+    """Closed loops of the grid optimum and of ``policies`` on the segment model, on common random numbers.
+
+    ``policies`` maps names to interval rules states (N, 3) -> tau (N,) (for the segment's w_hat).
+    The optimum is AdpPolicy's minimiser on the grid value (:class:`GridPolicy`). Returns
+    {"optimum": summary, "policies": {name: summary | {"excess_over_optimum": mean paired
+    relative excess, "excess_ci95": its half width}}}: the paired difference of each episode's
+    cost against the optimum's episode with the same e_w stream, relative to the optimum's mean.
+    """
+    w_hat = solution.w_hat
+    grid = GridPolicy(problem=problem, tau_max=tau_max, solution=solution)
+    rows = lambda x: np.tile(w_hat, (x.shape[0], 1))  # noqa: E731 (a one-line adapter)
+    rules = {"optimum": lambda x: grid.intervals(x, rows(x))[0], **policies}
+    runs = {name: segment_closed_loop(problem, tau_max, w_hat, rule, episodes=episodes, horizon=horizon, seed=seed)
+            for name, rule in rules.items()}
+    optimum = runs["optimum"]
+    reference = float(np.mean(optimum.cost))
+    report: dict = {"optimum": optimum.summary(), "policies": {}, "episodes": episodes, "horizon_s": horizon,
+                    "seed": seed}
+    for name, run in runs.items():
+        if name == "optimum":
+            continue
+        difference = (run.cost - optimum.cost) / reference
+        report["policies"][name] = run.summary() | {"excess_over_optimum": float(np.mean(difference)),
+                                                    "excess_ci95": ci95_half_width(difference)}
+    return report
+
+
+def spacing_study(problem: ProblemConfig, tau_max, w_hat, grid_spec: GridSpec, factors, states, *, tol: float = 1e-3,
+                  episodes: int = 100, horizon: float = 120.0, seed: int = 0,
+                  progress: Callable[[str], None] | None = None) -> tuple[dict, GridSolution]:
+    """Solve on ``grid_spec`` refined by each of ``factors`` (ascending), each warm-started from the last.
+
+    Returns ({"levels": [{shape, spacing, largest_spacing, iterations, wall_time_s, value (at
+    ``states``), closed_loop (the optimum's closed-loop summary)}], "value_change": max relative
+    change of V at the states between the last two levels, "closed_loop_change": relative change
+    of the optimum's closed-loop cost between them}, the finest solution). A reference optimum
+    is converged in its spacing when both changes are small against the differences it is used
+    to judge.
+    """
+    states = as_batch(states, 3, "states")
+    levels = []
+    solution = None
+    for factor in sorted(float(f) for f in factors):
+        spec = grid_spec.refined(factor)
+        if progress is not None:
+            progress(f"grid {spec.shape}")
+        solution = solve(problem, tau_max, w_hat, spec, tol,
+                         initial_policy=None if solution is None else solution.policy_fn)
+        operator = BellmanOperator(problem=problem, tau_max=tau_max, settings=solution.settings)
+        value = operator(states, np.tile(solution.w_hat, (states.shape[0], 1)), solution.value_fn).value
+        loop = closed_loop_comparison(problem, tau_max, solution, {}, episodes=episodes, horizon=horizon, seed=seed)
+        levels.append({"factor": factor, "shape": list(spec.shape), "spacing": list(spec.spacing),
+                       "largest_spacing": list(spec.largest_spacing), "iterations": solution.iterations,
+                       "converged": solution.converged, "wall_time_s": solution.wall_time,
+                       "value": value.tolist(), "closed_loop": loop["optimum"]})
+    if solution is None:
+        raise ConfigError("spacing_study needs at least one refinement factor")
+    report: dict = {"levels": levels, "value_change": None, "closed_loop_change": None}
+    if len(levels) > 1:
+        last, before = np.asarray(levels[-1]["value"]), np.asarray(levels[-2]["value"])
+        report["value_change"] = float(np.max(np.abs(last - before) / last))
+        cost_last, cost_before = levels[-1]["closed_loop"]["cost_mean"], levels[-2]["closed_loop"]["cost_mean"]
+        report["closed_loop_change"] = float(abs(cost_last - cost_before) / cost_last)
+    return report, solution

@@ -35,7 +35,6 @@ from std_msgs.msg import Header
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ModelFileError
-from selftrig_ros.core.paths import VALUE_NET_FILE, default_value_net_path
 from selftrig_ros.core.policies import held_input, make_policy
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, ConfiguredNode, MessageGate,
                                        ParameterError, all_readers_matched, all_writers_matched, param,
@@ -52,7 +51,7 @@ class ControllerParams:
     problem_set: str = param("", "overrides of the problem, KEY=VALUE separated by ';' "
                                  "(e.g. 'tau_max=constant:0.25; cost.sampling_cost=5')")
     policy: str = param("adp", "triggering policy", choices=("adp", "tau_max", "periodic", "event"))
-    model_path: str = param("", f"value network checkpoint for adp ('' = <models dir>/{VALUE_NET_FILE})")
+    model_path: str = param("", "value network checkpoint for adp ('' = the network in the models directory whose card matches the problem)")
     fallback: str = param("none", "what to run when the adp model cannot be loaded", choices=("none", "tau_max"))
     tau_max: str = param("lmi", "tau_max provider (problem field tau_max)" + _CHECKED,
                          choices=("lmi", "mati", "constant"))
@@ -105,7 +104,7 @@ def build_policy(cfg: ControllerParams, problem: ProblemConfig, tau_max=None):
                   event_epsilon=cfg.event_epsilon)
     if cfg.policy != "adp":
         return make_policy(cfg.policy, **common), None
-    path = Path(cfg.model_path) if cfg.model_path else default_value_net_path()
+    path = Path(cfg.model_path) if cfg.model_path else None  # None: the shipped network made for this problem
     try:
         value_fn = load_value_function(path, problem, tau_max)
     except (ModelFileError, OSError, ValueError) as exc:
@@ -116,7 +115,7 @@ def build_policy(cfg: ControllerParams, problem: ProblemConfig, tau_max=None):
     return make_policy("adp", value_fn=value_fn, **common), None
 
 
-def load_value_function(path: Path, problem: ProblemConfig, tau_max):
+def load_value_function(path: Path | None, problem: ProblemConfig, tau_max):
     """V(features (N, 5)) -> (N,) from a checkpoint written by core.artifacts.save_checkpoint.
 
     The model card must match ``problem`` (gains, cost, noise, domain, tau_min, tau_max) and
