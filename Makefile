@@ -13,7 +13,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export ROS_LOG_DIR ?= $(CURDIR)/build/ros_log
 export MPLBACKEND := Agg
 
-.PHONY: setup demo test test-fast bench faults train clean
+.PHONY: setup demo test test-fast bench faults soak train clean
 
 setup: $(STAMP) $(WS_STAMP)
 
@@ -47,6 +47,11 @@ bench: setup
 
 faults: setup
 	$(PY) -m pytest tests -m faults_long
+
+# 50 start/stop cycles of every node over (start-up wait, mid-run, lockstep wait, after the run)
+# x (SIGINT, SIGTERM, ros2-launch-style group SIGINT); counts in build/shutdown_soak.json.
+soak: setup
+	SELFTRIG_SOAK_CYCLES=$${SELFTRIG_SOAK_CYCLES:-50} $(PY) -m pytest tests/test_shutdown.py -k soak -s -q
 
 train: setup
 	$(VENV)/bin/selftrig train --out models
