@@ -1,7 +1,5 @@
-"""Figures (selftrig_ros.plots), ``selftrig figures`` / ``selftrig pareto`` and the Pareto sweep core."""
+"""Figures (selftrig_ros.plots) and ``selftrig figures`` (the Pareto sweep and its figures: tests/test_pareto.py)."""
 
-import dataclasses
-import json
 import shutil
 
 import matplotlib.image
@@ -14,7 +12,6 @@ from selftrig_ros.cli import main as selftrig
 from selftrig_ros.core.artifacts import save_checkpoint
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.model import wrap_angle
-from selftrig_ros.core.pareto import ParetoConfig, adp_rates, pareto_sweep
 from selftrig_ros.core.paths import MODELS_ENV, default_models_dir
 from selftrig_ros.core.policies import make_policy
 from selftrig_ros.core.simulation import EpisodeConfig, simulate_episode
@@ -55,13 +52,6 @@ def tiny_model(problem, tau_max, tmp_path_factory):
 def episode(problem, tau_max, tiny_model):
     policy = make_policy("adp", problem=problem, tau_max=tau_max, value_fn=tiny_model[0])
     return simulate_episode(problem=problem, policy=policy, config=EpisodeConfig(), seed=0)
-
-
-@pytest.fixture(scope="module")
-def sweep(problem, tau_max):
-    config = ParetoConfig(s_values=(40.0, 2.0), periods=(0.5, 0.1), event_sigmas=(1.0, 0.2), episodes=2, seed=0,
-                          training=TINY)
-    return pareto_sweep(problem=problem, tau_max=tau_max, config=config)
 
 
 def assert_readable_png(path, min_width=600, min_height=400):
@@ -121,41 +111,6 @@ def test_filter_png(episode, tmp_path):
     assert_readable_png(plots.plot_filter(episode, path=tmp_path / "filter.png"))
 
 
-def test_pareto_points_are_ordered_and_plotted(sweep, tmp_path):
-    families = [p.family for p in sweep.points]
-    assert families == ["adp", "adp", "periodic", "periodic", "event", "event"]
-    assert [p.value for p in sweep.points] == [2.0, 40.0, 0.1, 0.5, 0.2, 1.0]
-    assert [p.policy for p in sweep.points][:3] == ["adp_S=2", "adp_S=40", "periodic_T=0.1"]
-    for point in sweep.points:
-        assert point.transmission_rate.n == 2 and point.transmission_rate.mean > 0
-        assert np.isfinite(point.tracking_cost.half_width)
-        assert point.mean_tau_ratio.mean <= 1.0 + 1e-12  # no policy ever exceeds tau_max
-    assert all(p.training["steps"] == TINY.max_steps for p in sweep.family("adp"))
-    # The periodic baselines transmit as often as their period allows (tau_max < 0.1 s nowhere).
-    periodic = sweep.family("periodic")
-    assert periodic[0].transmission_rate.mean > periodic[1].transmission_rate.mean
-    document = json.loads(json.dumps(sweep.to_dict(), allow_nan=False))
-    assert [p["policy"] for p in document["points"]] == [p.policy for p in sweep.points]
-    assert document["points"][0]["transmission_rate"]["ci95_low"] <= document["points"][0]["transmission_rate"]["mean"]
-    assert_readable_png(plots.plot_pareto(sweep.points, path=tmp_path / "pareto.png"))
-
-
-def test_adp_sampling_rate_does_not_increase_with_s(sweep):
-    # Weak (non-strict) monotonicity: at the 30-step budget both networks pick tau = tau_max on
-    # the case study (measured: equal rates), so a strict decrease cannot be asserted honestly here.
-    rates = adp_rates(sweep)
-    assert np.all(np.diff(rates) <= 1e-12), rates
-
-
-def test_pareto_config_rejects_bad_values():
-    with pytest.raises(ValueError, match="s_values"):
-        ParetoConfig(s_values=(2.0, 2.0))
-    with pytest.raises(ValueError, match="periods"):
-        ParetoConfig(periods=(0.0,))
-    with pytest.raises(ValueError, match="episodes"):
-        ParetoConfig(episodes=0)
-
-
 def test_figures_command_writes_the_three_pngs(tiny_model, tmp_path, capsys):
     out = tmp_path / "figs"
     assert selftrig(["figures", "--out", str(out), "--model", str(tiny_model[1]), "--seed", "1"]) == 0
@@ -182,27 +137,3 @@ def test_figures_command_falls_back_to_tau_max_without_the_default_model(tmp_pat
     assert not (tmp_path / "figs" / "fig3_value.png").exists()
     assert_readable_png(tmp_path / "figs" / "fig4_triggering.png")
     assert_readable_png(tmp_path / "figs" / "filter_estimate.png")
-
-
-def test_pareto_command_writes_png_and_json(tmp_path, capsys):
-    out = tmp_path / "pareto"
-    code = selftrig(["pareto", "--s-values", "5,2", "--periods", "0.2", "--sigmas", "0.5", "--episodes", "2",
-                     "--steps", "2", "--out", str(out)])
-    assert code == 0
-    assert_readable_png(out / "pareto.png")
-    document = json.loads((out / "pareto.json").read_text())
-    assert [p["policy"] for p in document["points"]] == ["adp_S=2", "adp_S=5", "periodic_T=0.2", "event_sigma=0.5"]
-    assert document["config"]["training"]["max_steps"] == 2
-    assert "adp_S=2" in capsys.readouterr().out
-
-
-def test_scaled_training_scales_the_output_prior_with_s():
-    from selftrig_ros.core.pareto import scaled_training
-
-    prior = dataclasses.replace(TINY, approximator=TINY.approximator | {"output_offset": 560.0})
-    doubled = scaled_training(prior, 30.0, 15.0)
-    assert doubled.approximator["output_offset"] == pytest.approx(2 * 560.0)
-    assert doubled.approximator["output_scale"] == pytest.approx(2 * prior.approximator["output_scale"])
-    assert doubled.max_steps == prior.max_steps
-    grid = TrainingConfig(approximator={"kind": "grid"})
-    assert scaled_training(grid, 30.0, 15.0) is grid

@@ -6,8 +6,10 @@
   :class:`~selftrig_ros.core.simulation.EpisodeResult` or a :class:`TriggeringTrace` (what
   ``selftrig report`` builds from a bag).
 - :func:`plot_filter`: particle-filter estimate against the true error, with the measurements.
-- :func:`plot_pareto`: transmissions per second against tracking cost per policy family
-  (the points of :func:`selftrig_ros.core.pareto.pareto_sweep`).
+- :func:`plot_pareto`: the trade-off sweep of :func:`selftrig_ros.core.pareto.pareto_sweep`:
+  (a) transmissions per second against tracking cost per policy family with the optimum's
+  front, (b) total cost J against S, (c) each policy's excess over the optimum at S.
+- :func:`plot_pareto_tau`: tau / tau_max against S for ADP and the optimum (p10-p90 bands).
 
 The hold error (paper eq. 3, with the filter in the loop) is e(t) = x_hat(t_i) - x(t) for
 t in [t_i, t_{i+1}): x_hat(t_i) is the filter estimate the controller computed its held input from
@@ -39,14 +41,17 @@ ENVELOPE_COLOUR = "tab:orange"
 STEM_COLOUR = "tab:blue"
 #: Legends beside the axes, so they never hide data.
 LEGEND_OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 9, "borderaxespad": 0.0}
-#: Marker and colour per policy family of the Pareto plot.
+#: Marker and colour per policy family of the Pareto figures.
 FAMILY_STYLE = {
-    "adp": {"marker": "o", "color": "tab:blue", "label": "ADP (optimal self-triggering), one network per S"},
+    "optimum": {"marker": ".", "color": "black", "label": "grid optimum at each S (front)"},
+    "adp": {"marker": "o", "color": "tab:blue", "label": "ADP: one S-conditioned network at each S"},
+    "tau_max": {"marker": "D", "color": "tab:orange", "label": "τ_max self-triggering"},
     "periodic": {"marker": "s", "color": "tab:gray", "label": "periodic, period T"},
-    "event": {"marker": "^", "color": "tab:green", "label": "event-triggered, threshold sigma"},
+    "event": {"marker": "^", "color": "tab:green", "label": "event-triggered, threshold σ"},
 }
 #: Annotation prefix (and unit) of the swept parameter per family.
-PARAMETER_LABEL = {"adp": ("S", ""), "periodic": ("T", " s"), "event": ("σ", "")}
+PARAMETER_LABEL = {"optimum": ("S", ""), "adp": ("S", ""), "tau_max": ("", ""), "periodic": ("T", " s"),
+                   "event": ("σ", "")}
 
 
 @dataclass(frozen=True)
@@ -305,51 +310,165 @@ def plot_filter(episode: EpisodeResult, *, path) -> Path:
     return _save(fig, path)
 
 
-def plot_pareto(points: Sequence, *, path, title: str | None = None) -> Path:
-    """Transmissions per second (x) against tracking cost (y), one line per policy family.
-
-    Parameters
-    ----------
-    points : :class:`selftrig_ros.core.pareto.ParetoPoint` (family, value, transmission_rate and
-        tracking_cost Summaries); error bars are the 95% confidence intervals.
-    path : PNG file to write.
-
-    Returns
-    -------
-    Path of the written PNG.
-    """
+def _check_sweep(result) -> None:
+    points = getattr(result, "points", None)
     if not points:
-        raise InvalidInputError("plot_pareto needs at least one point")
+        raise InvalidInputError("the Pareto figures need a ParetoResult with at least one point")
     unknown = sorted({p.family for p in points} - set(FAMILY_STYLE))
     if unknown:
         raise InvalidInputError(f"unknown policy family {unknown[0]!r}; known: {', '.join(FAMILY_STYLE)}")
-    fig, ax = plt.subplots(figsize=(9, 6))
+    if not result.family("optimum"):
+        raise InvalidInputError("the Pareto figures need the optimum's points")
+
+
+def _bars(summaries) -> np.ndarray:
+    # A CI is NaN with a single episode; draw no bar then.
+    return np.nan_to_num(np.array([s.half_width for s in summaries], dtype=np.float64))
+
+
+def _best_per_s(members, s_values) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Lowest mean J of a baseline family at each S: (means, CI half widths, winning labels)."""
+    best = [min(members, key=lambda p, s=s: p.cost_at(s).mean) for s in s_values]
+    return (np.array([p.cost_at(s).mean for p, s in zip(best, s_values)]),
+            _bars([p.cost_at(s) for p, s in zip(best, s_values)]), [p.label for p in best])
+
+
+def plot_pareto(result, *, path, title: str | None = None) -> Path:
+    """The trade-off sweep: (a) tracking cost against transmissions per second, (b) J against S,
+    (c) relative excess of J over the optimum at S.
+
+    Parameters
+    ----------
+    result : :class:`selftrig_ros.core.pareto.ParetoResult`; error bars are 95 % confidence
+        intervals over episodes (in (c) of the paired per-episode differences against the optimum).
+    path : PNG file to write.
+
+    In (a) the optimum's points are joined into its front (ascending S runs from many to few
+    transmissions); every other family is one line through its parameter sweep. In (b) and (c)
+    the S-independent baselines are drawn as their best member at each S (the T or sigma with
+    the lowest mean J there), tau_max as itself.
+    """
+    _check_sweep(result)
+    s_values = np.array([p.value for p in result.family("optimum")])
+    optimum_runs = [result.runs[p.label] for p in result.family("optimum")]
+    fig, axes = plt.subplots(1, 3, figsize=(19, 6.5), gridspec_kw={"width_ratios": [1.25, 1.0, 1.0]})
+    ax_front, ax_cost, ax_excess = axes
+
     for family, style in FAMILY_STYLE.items():
-        members = sorted((p for p in points if p.family == family), key=lambda p: p.transmission_rate.mean)
+        members = result.family(family)
         if not members:
             continue
         rate = np.array([p.transmission_rate.mean for p in members])
         cost = np.array([p.tracking_cost.mean for p in members])
-        # A CI is NaN with a single episode; draw no bar then.
-        rate_err = np.nan_to_num([p.transmission_rate.half_width for p in members])
-        cost_err = np.nan_to_num([p.tracking_cost.half_width for p in members])
-        ax.errorbar(rate, cost, xerr=rate_err, yerr=cost_err, marker=style["marker"], color=style["color"],
-                    label=style["label"], linewidth=1.2, markersize=7, capsize=3)
+        line = {"optimum": "-", "adp": "none", "tau_max": "none"}.get(family, "--")
+        ax_front.errorbar(rate, cost, xerr=_bars([p.transmission_rate for p in members]),
+                          yerr=_bars([p.tracking_cost for p in members]), marker=style["marker"], color=style["color"],
+                          linestyle=line, label=style["label"], linewidth=1.6 if family == "optimum" else 1.0,
+                          markersize=11 if family == "optimum" else 7, capsize=3,
+                          markerfacecolor="none" if family == "adp" else style["color"], markeredgewidth=1.5,
+                          zorder=3 if family in ("optimum", "adp") else 2)
         symbol, unit = PARAMETER_LABEL[family]
-        # Points of one family that coincide (ADP at several S picking the same tau) share one label.
-        groups: dict[tuple[float, float], list[float]] = {}
-        for p in members:
-            key = (round(p.transmission_rate.mean, 6), round(p.tracking_cost.mean, 6))
-            groups.setdefault(key, []).append(p.value)
-        for (x, y), values in groups.items():
-            text = f"{symbol} = " + ", ".join(f"{v:g}" for v in sorted(values)) + unit
-            ax.annotate(text, (x, y), textcoords="offset points", xytext=(6, 6), fontsize=9, color=style["color"],
-                        fontweight="bold" if family == "adp" else "normal")
-    ax.set_xlabel("transmissions per second [1/s] (energy / network use)")
-    ax.set_ylabel("discounted tracking cost ∫ γ^t (x'Qx + u'Ru) dt [cost units]")
-    ax.set_title(title or "Performance vs. communication: tracking cost against transmission rate\n"
-                 "(mean ± 95% CI over episodes, common random numbers; lower left is better)")
-    ax.margins(x=0.1, y=0.1)  # room for the annotations at the extremes
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=9)
+        if family in ("periodic", "event"):
+            for p in (members[0], members[-1]):
+                ax_front.annotate(f"{symbol} = {p.value:g}{unit}", (p.transmission_rate.mean, p.tracking_cost.mean),
+                                  textcoords="offset points", xytext=(6, -12), fontsize=8, color=style["color"])
+        elif family == "optimum":
+            for p in (members[0], members[-1]):
+                ax_front.annotate(f"S = {p.value:g}", (p.transmission_rate.mean, p.tracking_cost.mean),
+                                  textcoords="offset points", xytext=(6, 6), fontsize=8, color=style["color"])
+    ax_front.set_xscale("log")
+    ax_front.set_xlabel("transmissions per second [1/s] (log scale)")
+    ax_front.set_ylabel("discounted tracking cost ∫ γ^t (x'Qx + u'Ru) dt [cost units]")
+    ax_front.set_title("(a) tracking cost vs. transmission rate (lower left is better)")
+    ax_front.grid(alpha=0.3, which="both")
+    ax_front.legend(loc="upper right", fontsize=8)
+
+    opt_cost = np.array([p.total_cost[0].mean for p in result.family("optimum")])
+    curves: list[tuple[str, dict, np.ndarray, np.ndarray, np.ndarray]] = []
+    curves.append(("optimum", FAMILY_STYLE["optimum"], opt_cost, _bars([p.total_cost[0] for p in result.family("optimum")]),
+                   np.zeros((2, s_values.size))))
+    for family in ("adp", "tau_max", "periodic", "event"):
+        members = result.family(family)
+        if not members:
+            continue
+        style = dict(FAMILY_STYLE[family])
+        if family == "adp":
+            means = np.array([p.total_cost[0].mean for p in members])
+            bars = _bars([p.total_cost[0] for p in members])
+            labels = [p.label for p in members]
+        elif family == "tau_max":
+            means = np.array([members[0].cost_at(s).mean for s in s_values])
+            bars = _bars([members[0].cost_at(s) for s in s_values])
+            labels = [members[0].label] * s_values.size
+        else:
+            means, bars, labels = _best_per_s(members, s_values)
+            style["label"] = f"best {family} at each S ({'T' if family == 'periodic' else 'σ'} tuned per S)"
+        # Paired excess over the optimum: per-episode differences on common random numbers.
+        excess = []
+        for label, s, run in zip(labels, s_values, optimum_runs):
+            difference = (result.runs[label].cost_at(s) - run.cost_at(s)) / np.mean(run.cost_at(s))
+            mean = float(np.mean(difference))
+            half = 1.96 * float(np.std(difference, ddof=1)) / np.sqrt(difference.size) if difference.size > 1 else 0.0
+            excess.append((mean, half))
+        curves.append((family, style, means, bars, np.array(excess).T))
+    for family, style, means, bars, excess in curves:
+        marker_only = family == "adp"
+        kwargs = {"marker": style["marker"], "color": style["color"], "label": style["label"], "capsize": 3,
+                  "linestyle": "none" if marker_only else ("-" if family == "optimum" else "--"),
+                  "markerfacecolor": "none" if marker_only else style["color"], "markeredgewidth": 1.5,
+                  "markersize": 10 if family == "optimum" else 6}
+        ax_cost.errorbar(s_values, means, yerr=bars, **kwargs)
+        if family != "optimum":
+            ax_excess.errorbar(s_values, 100 * excess[0], yerr=100 * excess[1], **kwargs)
+    ax_excess.axhline(0.0, color="black", linewidth=1.6)
+    ax_cost.set_xscale("log")
+    ax_cost.set_yscale("log")
+    ax_cost.set_xlabel("sampling cost S per transmission [cost units] (log scale)")
+    ax_cost.set_ylabel("total cost J = tracking + S · discounted transmissions [cost units]")
+    ax_cost.set_title("(b) total cost J at S")
+    ax_cost.grid(alpha=0.3, which="both")
+    ax_cost.legend(loc="upper left", fontsize=8)
+    ax_excess.set_xscale("log")
+    ax_excess.set_yscale("symlog", linthresh=10.0)
+    ax_excess.set_xlabel("sampling cost S per transmission [cost units] (log scale)")
+    ax_excess.set_ylabel("excess over the optimum (J − J*) / J* [%] (symlog)")
+    ax_excess.set_title("(c) excess of J over the optimum at S\n(paired 95 % CI; markers as in (b))")
+    ax_excess.grid(alpha=0.3, which="both")
+    config = result.config
+    fig.suptitle(title or f"Trade-off on the segment model w_hat = ({config.w_hat[0]:g} m/s, {config.w_hat[1]:g} rad/s), "
+                 f"τ_max = {result.tau_max_value:.3f} s: {config.episodes} episodes of {config.horizon:g} s, common random "
+                 f"numbers, mean ± 95 % CI")
+    return _save(fig, path)
+
+
+def plot_pareto_tau(result, *, path, title: str | None = None) -> Path:
+    """tau / tau_max against S for the optimum and ADP: the median with a p10-p90 band over all decisions.
+
+    Parameters
+    ----------
+    result : :class:`selftrig_ros.core.pareto.ParetoResult`.
+    path : PNG file to write.
+    """
+    _check_sweep(result)
+    fig, ax = plt.subplots(figsize=(11, 5.5))
+    names = {"optimum": "grid optimum", "adp": "ADP"}
+    for family in ("optimum", "adp"):
+        if not result.family(family):
+            continue
+        style = FAMILY_STYLE[family]
+        data = result.tau_ratio_by_s(family)
+        s = np.array(data["s"])
+        ax.fill_between(s, data["p10"], data["p90"], color=style["color"], alpha=0.15 if family == "optimum" else 0.25,
+                        label=f"{names[family]}: p10-p90 of τ/τ_max")
+        ax.plot(s, data["p50"], marker="o", color=style["color"], linestyle="-" if family == "optimum" else "--",
+                markerfacecolor="none" if family == "adp" else style["color"], label=f"{names[family]}: median τ/τ_max")
+    ax.axhline(1.0, color=FAMILY_STYLE["tau_max"]["color"], linewidth=1.0, linestyle=":",
+               label=f"τ = τ_max ({result.tau_max_value:.3f} s)")
+    ax.set_xscale("log")
+    ax.set_ylim(0.0, 1.05)
+    ax.set_xlabel("sampling cost S per transmission [cost units] (log scale)")
+    ax.set_ylabel("chosen interval τ / τ_max")
+    ax.set_title(title or "Chosen intervals against the sampling cost (all decisions of all episodes)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(**LEGEND_OUTSIDE)
     return _save(fig, path)

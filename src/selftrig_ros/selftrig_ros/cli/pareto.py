@@ -1,90 +1,205 @@
-"""``selftrig pareto``: the performance-vs-energy picture (core.pareto.pareto_sweep, plots.plot_pareto).
+"""``selftrig pareto``: the trade-off sweep against the grid optimum (core.pareto.pareto_sweep).
 
-Trains one quick value network per ``--s-values`` entry (``--steps`` value-iteration steps each;
-the default budget is a few minutes in total and does not converge), evaluates ADP per S,
-periodic per ``--periods`` and event-triggered per ``--sigmas`` on ``--episodes`` case-study
-episodes with common random numbers, prints the points, writes DIR/pareto.png and the points with
-95% confidence intervals as JSON (``--json``, default DIR/pareto.json).
+On the segment model (constant reference ``--w-hat``, exact state, e_w per interval) it solves
+the grid optimum at every ``--s-values`` entry, runs it and the ADP policy of ONE sampling-cost
+conditioned network (``--model``, bound to each S) and the S-independent baselines (tau_max,
+periodic per ``--periods``, event-triggered per ``--sigmas``) for ``--episodes`` episodes with
+common random numbers, prints the points and the paired ADP - optimum differences, and writes
+the JSON (``--json``), the trade-off figure (``--figure``) and tau / tau_max against S (beside it,
+``<figure stem>_tau.png``, or ``--tau-figure``). ``--no-network`` sweeps the optimum and the
+baselines only.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
-import sys
+import math
 from pathlib import Path
 
 from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
 from selftrig_ros.core.errors import ConfigError
 
+DEFAULT_MODEL = "value_net_s.pt"
+"""The sampling-cost conditioned network in the models directory (core.paths.default_models_dir)."""
 
-def _list(option: str, text: str) -> list[float]:
+
+def _numbers(option: str, text: str, *, minimum: float = 0.0, strict: bool = True) -> list[float]:
+    items = [item.strip() for item in str(text).split(",") if item.strip()]
+    if not items:
+        raise ConfigError(f"{option} needs at least one number, got {text!r}")
+    numbers = []
+    for item in items:
+        try:
+            value = float(item)
+        except ValueError:
+            raise ConfigError(f"{option}: {item!r} is not a number (in {text!r})") from None
+        if not math.isfinite(value) or value < minimum or (strict and value == minimum):
+            raise ConfigError(f"{option}: {item} must be a finite number {'>' if strict else '>='} {minimum:g}")
+        numbers.append(value)
+    return numbers
+
+
+def _integer(option: str, text: str, minimum: int) -> int:
     try:
-        return [float(item) for item in text.split(",") if item.strip()]
+        value = int(str(text).strip())
     except ValueError:
-        raise ConfigError(f"{option} must be comma-separated numbers, got {text!r}") from None
+        raise ConfigError(f"{option} must be an integer >= {minimum}, got {text!r}") from None
+    if value < minimum:
+        raise ConfigError(f"{option} must be an integer >= {minimum}, got {value}")
+    return value
+
+
+def _grid(text: str) -> tuple[int, int, int]:
+    parts = [part.strip() for part in str(text).split(",")]
+    try:
+        shape = tuple(int(part) for part in parts)
+    except ValueError:
+        shape = ()
+    if len(shape) != 3 or shape[0] < 2 or shape[1] < 2 or shape[2] < 3:
+        raise ConfigError(f"--grid must be three integers n1,n2,n3 (n1, n2 >= 2, n3 >= 3), got {text!r}")
+    return shape  # type: ignore[return-value]
+
+
+def _single(option: str, text: str, *, strict: bool = True) -> float:
+    values = _numbers(option, text, strict=strict)
+    if len(values) != 1:
+        raise ConfigError(f"{option} takes one number, got {text!r}")
+    return values[0]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from selftrig_ros.core.pareto import QUICK_TRAINING
+    from selftrig_ros.core.pareto import DEFAULT_GRID, DEFAULT_S_VALUES, ParetoConfig
 
-    parser = subparsers.add_parser("pareto", help="sweep S: transmissions per second vs tracking cost (PNG + JSON)")
-    parser.add_argument("--s-values", default="2,5,15,40", metavar="LIST", help="sampling costs S (default 2,5,15,40)")
-    parser.add_argument("--periods", default="0.1,0.2,0.3,0.5", metavar="LIST", help="periodic baselines [s]")
-    parser.add_argument("--sigmas", default="0.2,0.5,1.0", metavar="LIST", help="event-trigger thresholds sigma")
-    parser.add_argument("--episodes", type=int, default=20, metavar="N", help="episodes per policy (default 20)")
-    parser.add_argument("--steps", type=int, default=QUICK_TRAINING.max_steps, metavar="N",
-                        help=f"value-iteration steps per S (default {QUICK_TRAINING.max_steps}; quick, not converged)")
-    parser.add_argument("--batch-size", type=int, default=QUICK_TRAINING.batch_size, metavar="N",
-                        help=f"states per value-iteration step (default {QUICK_TRAINING.batch_size})")
-    parser.add_argument("--seed", type=int, default=0, metavar="N", help="evaluation and training seed (default 0)")
-    parser.add_argument("--out", type=Path, default=Path("."), metavar="DIR", help="directory of pareto.png (default .)")
-    parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="points JSON (default DIR/pareto.json)")
-    add_problem_arguments(parser)  # the sweep replaces cost.sampling_cost by each --s-values entry
+    defaults = ParetoConfig()
+    joined = lambda values: ",".join(f"{v:g}" for v in values)  # noqa: E731
+    parser = subparsers.add_parser("pareto", help="trade-off sweep over S against the grid optimum (JSON + PNGs)")
+    parser.add_argument("--model", type=Path, default=None, metavar="PATH",
+                        help=f"value network conditioned on S (default: <models dir>/{DEFAULT_MODEL})")
+    parser.add_argument("--no-network", action="store_true", help="no ADP points: the optimum and the baselines only")
+    parser.add_argument("--s-values", default=joined(DEFAULT_S_VALUES), metavar="LIST",
+                        help=f"sampling costs S > 0, within the network's range (default {joined(DEFAULT_S_VALUES)})")
+    parser.add_argument("--periods", default=joined(defaults.periods), metavar="LIST",
+                        help=f"periodic baselines T [s] (default {joined(defaults.periods)})")
+    parser.add_argument("--sigmas", default=joined(defaults.event_sigmas), metavar="LIST",
+                        help=f"event-trigger relative thresholds sigma (default {joined(defaults.event_sigmas)})")
+    parser.add_argument("--event-epsilon", default=f"{defaults.event_epsilon:g}", metavar="X",
+                        help=f"event-trigger absolute floor (default {defaults.event_epsilon:g})")
+    parser.add_argument("--episodes", default=str(defaults.episodes), metavar="N",
+                        help=f"episodes per policy, >= 2 (default {defaults.episodes})")
+    parser.add_argument("--horizon", default=f"{defaults.horizon:g}", metavar="SECONDS",
+                        help=f"episode length [s] (default {defaults.horizon:g})")
+    parser.add_argument("--seed", default=str(defaults.seed), metavar="N", help="seed of the e_w streams (default 0)")
+    parser.add_argument("--w-hat", default=joined(defaults.w_hat), metavar="V,W",
+                        help=f"the segment's reference v_r [m/s], w_r [rad/s] (default {joined(defaults.w_hat)})")
+    parser.add_argument("--grid", default=",".join(str(n) for n in DEFAULT_GRID.shape), metavar="N1,N2,N3",
+                        help=f"nodes of the optimum's grid (default {','.join(str(n) for n in DEFAULT_GRID.shape)})")
+    parser.add_argument("--grid-half-width", default=f"{DEFAULT_GRID.half_width:g}", metavar="M",
+                        help=f"half width of the grid's (x1, x2) box [m] (default {DEFAULT_GRID.half_width:g})")
+    parser.add_argument("--position-scale", default=f"{DEFAULT_GRID.position_scale:g}", metavar="M",
+                        help=f"asinh warp of x1, x2 nodes, 0 = uniform (default {DEFAULT_GRID.position_scale:g})")
+    parser.add_argument("--heading-scale", default=f"{DEFAULT_GRID.heading_scale:g}", metavar="A",
+                        help=f"sinh warp of x3 nodes, 0 = uniform (default {DEFAULT_GRID.heading_scale:g})")
+    parser.add_argument("--tol", default=f"{defaults.tol:g}", metavar="X",
+                        help=f"stopping tolerance of each grid solve (default {defaults.tol:g})")
+    parser.add_argument("--case-study-episodes", default="0", metavar="N",
+                        help="also run the particle-filter case study with N episodes per policy (default 0: skip)")
+    parser.add_argument("--json", type=Path, default=Path("pareto.json"), metavar="FILE",
+                        help="the sweep as JSON (default pareto.json)")
+    parser.add_argument("--figure", type=Path, default=Path("pareto.png"), metavar="PNG",
+                        help="trade-off figure (default pareto.png)")
+    parser.add_argument("--tau-figure", type=Path, default=None, metavar="PNG",
+                        help="tau / tau_max against S (default: <figure stem>_tau.png beside --figure)")
+    parser.add_argument("--no-progress", action="store_true", help="no tqdm bar")
+    add_problem_arguments(parser, default="tradeoff")  # the sweep replaces cost.sampling_cost by each S
     parser.set_defaults(func=run)
+
+
+def _config(args: argparse.Namespace):
+    from selftrig_ros.core.pareto import ParetoConfig
+    from selftrig_ros.core.reference_optimum import GridSpec
+
+    s_values = _numbers("--s-values", args.s_values)
+    periods = _numbers("--periods", args.periods)
+    sigmas = _numbers("--sigmas", args.sigmas)
+    for option, values in (("--s-values", s_values), ("--periods", periods), ("--sigmas", sigmas)):
+        if len(set(values)) != len(values):
+            raise ConfigError(f"{option} lists a value twice: {getattr(args, option[2:].replace('-', '_'))!r}")
+    w_hat = _numbers("--w-hat", args.w_hat, minimum=-math.inf)
+    if len(w_hat) != 2:
+        raise ConfigError(f"--w-hat must be two numbers v_r,w_r, got {args.w_hat!r}")
+    grid = GridSpec(shape=_grid(args.grid), half_width=_single("--grid-half-width", args.grid_half_width),
+                    position_scale=_single("--position-scale", args.position_scale, strict=False),
+                    heading_scale=_single("--heading-scale", args.heading_scale, strict=False))
+    return ParetoConfig(s_values=s_values, periods=periods, event_sigmas=sigmas,
+                        event_epsilon=_single("--event-epsilon", args.event_epsilon, strict=False),
+                        episodes=_integer("--episodes", args.episodes, 2),
+                        horizon=_single("--horizon", args.horizon), seed=_integer("--seed", args.seed, 0),
+                        w_hat=tuple(w_hat), grid=grid, tol=_single("--tol", args.tol),
+                        case_study_episodes=_integer("--case-study-episodes", args.case_study_episodes, 0))
+
+
+def _row(label: str, rate, tracking, total) -> str:
+    cost = "" if total is None else f"{total.mean:>11.3f} ± {total.half_width:<8.3f}"
+    return (f"{label:<20} {rate.mean:>8.3f} ± {rate.half_width:<7.3f} {tracking.mean:>9.3f} ± "
+            f"{tracking.half_width:<7.3f} {cost}")
 
 
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from selftrig_ros import plots
-    from selftrig_ros.core.models import limit_torch_threads
-    from selftrig_ros.core.pareto import QUICK_TRAINING, ParetoConfig, pareto_sweep
+    from selftrig_ros.core.models import limit_torch_threads, load_value_network
+    from selftrig_ros.core.paths import default_models_dir
+    from selftrig_ros.core.pareto import check_network, pareto_sweep, sweep_units
     from selftrig_ros.core.problem import build_tau_max
 
-    if args.seed < 0:
-        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
-    training = dataclasses.replace(QUICK_TRAINING, max_steps=args.steps, batch_size=args.batch_size, seed=args.seed)
-    config = ParetoConfig(s_values=_list("--s-values", args.s_values), periods=_list("--periods", args.periods),
-                          event_sigmas=_list("--sigmas", args.sigmas), episodes=args.episodes, seed=args.seed,
-                          training=training)
     problem = problem_from_args(args)
+    config = _config(args)
     limit_torch_threads()
     tau_max = build_tau_max(problem)
-    bar = tqdm(total=len(config.s_values) * training.max_steps, desc="training", unit="step")
+    network, model_path = None, None
+    if not args.no_network:
+        model_path = args.model if args.model is not None else default_models_dir() / DEFAULT_MODEL
+        network, _card = load_value_network(model_path, problem, tau_max, ignore={"problem.cost.sampling_cost"})
+        check_network(network, config.s_values)
+    tau_figure = args.tau_figure if args.tau_figure is not None else \
+        args.figure.with_name(f"{args.figure.stem}_tau{args.figure.suffix or '.png'}")
+    bar = tqdm(total=sweep_units(config, network is not None), desc="pareto", unit="step", disable=args.no_progress)
 
-    def progress(s_value: float, step: int, change: float, loss: float) -> None:
-        # Called once per value-iteration step; a run that stops early leaves the bar short.
-        bar.set_description(f"training S={s_value:g}")
+    def progress(text: str) -> None:
+        bar.set_postfix_str(text)
         bar.update(1)
 
     try:
-        result = pareto_sweep(problem=problem, tau_max=tau_max, config=config, training_progress=progress,
-                              evaluation_progress=sys.stderr.isatty())
+        result = pareto_sweep(problem=problem, tau_max=tau_max, config=config, network=network, progress=progress)
     finally:
         bar.close()
-    print(f"{'policy':<18} {'tx/s (95% CI)':>18} {'tracking cost (95% CI)':>24}")
+
+    print(f"segment w_hat = {config.w_hat}, tau_max = {result.tau_max_value:.3f} s, {config.episodes} episodes of "
+          f"{config.horizon:g} s; mean ± 95% CI")
+    print(f"{'policy':<20} {'tx/s':>18} {'tracking cost':>19} {'J at own S':>22}")
     for point in result.points:
-        rate, cost = point.transmission_rate, point.tracking_cost
-        print(f"{point.policy:<18} {rate.mean:>8.3f} ± {rate.half_width:<7.3f} {cost.mean:>11.3f} ± {cost.half_width:<8.3f}")
-    png = plots.plot_pareto(result.points, path=args.out / "pareto.png",
-                            title=f"Tracking cost vs transmission rate, case study\n({config.episodes} episodes, "
-                                  f"{training.max_steps} training steps per S; mean ± 95% CI; lower left is better)")
-    json_path = args.json if args.json is not None else args.out / "pareto.json"
-    json_path.parent.mkdir(parents=True, exist_ok=True)
-    document = result.to_dict() | {"tau_max": tau_max.describe()}
-    json_path.write_text(json.dumps(document, indent=2, allow_nan=False, default=str) + "\n")
-    print(f"wrote {png}")
-    print(f"wrote {json_path}")
+        own = point.total_cost[0] if point.family in ("optimum", "adp") else None
+        print(_row(point.label, point.transmission_rate, point.tracking_cost, own))
+    print("per S: J of the optimum, ADP - optimum (paired), best baseline and optimum - it (paired)")
+    paired = {entry["sampling_cost"]: entry for entry in result.paired}
+    for gap in result.optimum_gap:
+        s = gap["sampling_cost"]
+        optimum = result.point(f"optimum_S={s:g}").total_cost[0]
+        line = f"  S={s:<8g} J* {optimum.mean:10.3f} ± {optimum.half_width:<8.3f}"
+        if s in paired:
+            d = paired[s]["total_cost"]
+            line += f" adp - opt {d['mean']:+9.3f} ± {d['ci95_half_width']:<8.3f}"
+        d = gap["total_cost"]
+        line += f" best baseline {gap['best_baseline']}: opt - it {d['mean']:+9.3f} ± {d['ci95_half_width']:.3f}"
+        print(line)
+    figure = plots.plot_pareto(result, path=args.figure)
+    tau_png = plots.plot_pareto_tau(result, path=tau_figure)
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    document = result.to_dict() | {"network_path": None if model_path is None else str(model_path),
+                                   "problem": problem.to_dict(), "tau_max": tau_max.describe()}
+    args.json.write_text(json.dumps(document, indent=2, allow_nan=False, default=str) + "\n")
+    for path in (args.json, figure, tau_png):
+        print(f"wrote {path}")
     return 0
