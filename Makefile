@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.requirements-installed
 WS_STAMP := ros2_ws/install/.selftrig-built
 PKG := src/selftrig_ros
-PKG_INPUTS := $(PKG)/setup.py $(PKG)/setup.cfg $(PKG)/package.xml $(wildcard $(PKG)/config/*) $(wildcard $(PKG)/config/problems/*) \
+PKG_INPUTS := $(PKG)/setup.py $(PKG)/setup.cfg $(PKG)/package.xml $(wildcard $(PKG)/config/*) $(wildcard $(PKG)/config/problems/*) $(wildcard $(PKG)/config/training/*) \
               $(wildcard $(PKG)/launch/*) $(wildcard models/*)
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export ROS_LOG_DIR ?= $(CURDIR)/build/ros_log

@@ -23,6 +23,8 @@ setup(
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         # Problem presets (core.problem.load_problem; found by core.paths.default_problems_dir).
         (f"share/{PACKAGE}/config/problems", glob("config/problems/*.yaml")),
+        # Training presets (selftrig train --training; core.paths.default_training_dir).
+        (f"share/{PACKAGE}/config/training", glob("config/training/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
         # models -> ../../models (the repository's models/, shipped with the install).
         (f"share/{PACKAGE}/models", [path for path in glob("models/*.pt") + glob("models/*.json") + glob("models/*.npz")

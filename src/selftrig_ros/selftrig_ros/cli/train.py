@@ -21,15 +21,51 @@ def register(subparsers) -> None:
                                                "for the problem of --config/--set (the card records it).")
     parser.add_argument("--out", type=Path, default=None, help="output directory (default: the models directory)")
     parser.add_argument("--name", default=DEFAULT_NAME, help=f"file stem of the network and card (default: {DEFAULT_NAME})")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=None, help="seed (default: the training preset's, 0)")
     parser.add_argument("--approximator", choices=("mlp", "rbf", "grid"), default="mlp")
     parser.add_argument("--max-steps", type=int, default=None)
     parser.add_argument("--batch-size", type=int, default=None)
     parser.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not converged)")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/NAME.training.pt")
     parser.add_argument("--force", action="store_true", help="overwrite an existing network")
+    parser.add_argument("--training", default=None, metavar="NAME_OR_FILE",
+                        help="training preset (config/training/NAME.yaml) or YAML file of TrainingConfig fields "
+                             "(default: the preset named like --config, else paper)")
+    parser.add_argument("--train-set", dest="train_set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override one training field, e.g. --train-set max_steps=400, "
+                             "--train-set approximator.output_scale=5 (repeatable; VALUE is YAML)")
     add_problem_arguments(parser)
     parser.set_defaults(func=run)
+
+
+def load_training_preset(source: str) -> dict:
+    """The mapping of a training preset name (config/training/NAME.yaml) or of a YAML file."""
+    import yaml
+
+    from selftrig_ros.core.errors import ConfigError
+    from selftrig_ros.core.paths import default_training_dir
+
+    named = default_training_dir() / f"{source}.yaml"
+    path = named if named.is_file() else Path(source)
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in default_training_dir().glob("*.yaml")))
+        raise ConfigError(f"--training {source!r} is neither a training preset ({known}) nor a file")
+    try:
+        mapping = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(f"training file {str(path)!r} is unreadable or not YAML: {' '.join(str(exc).split())}") from exc
+    if not isinstance(mapping, dict):
+        raise ConfigError(f"training file {str(path)!r} must hold a mapping of TrainingConfig fields")
+    return mapping
+
+
+def default_training_preset(problem_source: str | None) -> str:
+    """The training preset named like the problem preset, else ``paper``."""
+    from selftrig_ros.core.paths import default_training_dir
+
+    if problem_source and (default_training_dir() / f"{problem_source}.yaml").is_file():
+        return problem_source
+    return "paper"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -39,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     from selftrig_ros.core.models import limit_torch_threads
     from selftrig_ros.core.paths import default_models_dir
     from selftrig_ros.core.problem import build_tau_max
-    from selftrig_ros.core.value_iteration import TrainingConfig, model_card, train_value_function
+    from selftrig_ros.core.value_iteration import model_card, train_value_function, training_config
 
     problem = problem_from_args(args)
     limit_torch_threads()
@@ -48,12 +84,14 @@ def run(args: argparse.Namespace) -> int:
     if network.exists() and not (args.force or args.resume):
         raise FileExistsError(f"{network} exists; pass --force to overwrite it")
     tau_max = build_tau_max(problem)
-    overrides = dict(QUICK_BUDGET) if args.quick else {}
-    for key in ("max_steps", "batch_size"):
+    mapping = load_training_preset(args.training or default_training_preset(args.config))
+    overrides = [f"{key}={value}" for key, value in QUICK_BUDGET.items()] if args.quick else []
+    for key in ("max_steps", "batch_size", "seed"):
         if getattr(args, key) is not None:
-            overrides[key] = getattr(args, key)
-    approximator = TrainingConfig().approximator if args.approximator == "mlp" else {"kind": args.approximator}
-    config = TrainingConfig(seed=args.seed, approximator=approximator, **overrides)
+            overrides.append(f"{key}={getattr(args, key)}")
+    if args.approximator != "mlp":
+        mapping["approximator"] = {"kind": args.approximator}
+    config = training_config(mapping, overrides + list(args.train_set))
     bar = tqdm(total=config.max_steps, desc="value iteration", unit="step")
 
     def progress(step: int, change: float, loss: float) -> None:

@@ -207,6 +207,12 @@ class MLPSettings:
     output_offset: float = 0.0
     output_scale: float = 100.0
     position_scale: float = 0.0
+    relative_loss: bool = False
+    """Weight each row's squared error by 1 / max(|target - offset| / scale, 1)^2: errors count
+    relative to the target beyond ``output_scale``. Values grow ~|x|^2 away from the origin (and
+    the clipped far field of a slow policy reaches hundreds), so a plain squared error spends
+    the net on the far field and leaves the shape near the origin, where tau is decided, to
+    chance."""
     sampling_cost_range: tuple[float, ...] = ()
     """() = a network for one sampling cost (features (N, 5)); (S_lo, S_hi) = conditioned on the
     sampling cost: features (N, 6), the sixth column S in [S_lo, S_hi], fed to the net as
@@ -429,18 +435,21 @@ class MLPApproximator:
         Returns
         -------
         float
-            Mean squared error on the batch before the first step, in cost units squared.
+            Mean (weighted, with ``relative_loss``) squared error on the batch before the first
+            step, in cost units squared.
         """
         z = torch.from_numpy(self._inputs(features))
         scaled = torch.from_numpy((_as_targets(targets, z.shape[0]) - self.settings.output_offset)
                                   / self.settings.output_scale)
         p = self._params
+        weights = 1.0 / torch.clamp(scaled.abs(), min=1.0) ** 2 if self.settings.relative_loss else None
         loss_before = math.nan
         for step in range(self.settings.steps_per_fit):
             self._optimizer.zero_grad(set_to_none=True)
             hidden = torch.tanh(torch.addmm(p["hidden.bias"], z, p["hidden.weight"].T))
             raw = torch.addmm(p["output.bias"], hidden, p["output.weight"].T)[:, 0]
-            loss = torch.mean((raw - scaled) ** 2)
+            squared = (raw - scaled) ** 2
+            loss = torch.mean(squared if weights is None else squared * weights)
             if step == 0:
                 loss_before = float(loss.detach()) * self.settings.output_scale ** 2
             loss.backward()

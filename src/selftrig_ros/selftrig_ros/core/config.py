@@ -256,6 +256,10 @@ def from_mapping(cls: type[T], mapping: Mapping[str, Any] | None) -> T:
             if not isinstance(value, str):
                 raise ConfigTypeError(f"{cls.__name__}.{key} must be a string, got {value!r}")
             kwargs[key] = value
+        elif isinstance(default, int) and not isinstance(default, bool):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigTypeError(f"{cls.__name__}.{key} must be an integer, got {value!r}")
+            kwargs[key] = value
         else:
             kwargs[key] = _number(f"{cls.__name__}.{key}", value)
     return cls(**kwargs)

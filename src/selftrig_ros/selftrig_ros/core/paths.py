@@ -9,6 +9,7 @@ MODELS_ENV = "SELFTRIG_MODELS_DIR"
 VALUE_NET_FILE = "value_net.pt"
 """File name of the shipped full-state value network in the models directory (card: value_net.json)."""
 PROBLEMS_SUBDIR = ("config", "problems")
+TRAINING_SUBDIR = ("config", "training")
 """Problem presets (<name>.yaml) below the package: src/selftrig_ros/config/problems in the
 checkout, share/selftrig_ros/config/problems in an install."""
 
@@ -38,12 +39,21 @@ def default_value_net_path() -> Path:
 def default_problems_dir() -> Path:
     """The problem presets: the source checkout's src/selftrig_ros/config/problems, else the
     install's share/selftrig_ros/config/problems (found from this file's install location)."""
+    return _config_dir(PROBLEMS_SUBDIR)
+
+
+def default_training_dir() -> Path:
+    """The training presets (``selftrig train --training NAME``), found like the problem presets."""
+    return _config_dir(TRAINING_SUBDIR)
+
+
+def _config_dir(subdir: tuple[str, ...]) -> Path:
     here = Path(__file__).resolve()
-    checkout = here.parents[2].joinpath(*PROBLEMS_SUBDIR)  # src/selftrig_ros/selftrig_ros/core/paths.py
+    checkout = here.parents[2].joinpath(*subdir)  # src/selftrig_ros/selftrig_ros/core/paths.py
     if checkout.is_dir():
         return checkout
     for parent in here.parents:
-        share = parent.joinpath("share", "selftrig_ros", *PROBLEMS_SUBDIR)
+        share = parent.joinpath("share", "selftrig_ros", *subdir)
         if share.is_dir():
             return share
     return checkout

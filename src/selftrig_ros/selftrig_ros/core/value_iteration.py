@@ -18,14 +18,14 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import torch
 
 from selftrig_ros.core.approximators import ValueApproximator, desired_properties, make_approximator
 from selftrig_ros.core.bellman import BellmanOperator, BellmanSettings, FlooredValue
-from selftrig_ros.core.config import ProblemConfig
+from selftrig_ros.core.config import ProblemConfig, from_mapping
 from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.validation import as_batch
 
@@ -63,6 +63,13 @@ class TrainingConfig:
     properties_every: int = 50
     """Measure the Desired Properties (i)-(iii) every this many steps."""
     checkpoint_every: int = 100
+    fits_per_step: int = 1
+    """``fit_step`` calls on each batch and its targets. 1 is the paper's online learning (Remark 3:
+    one small update toward each backup). More make every step a fitted value iteration: the
+    targets M V^i are computed once, from the frozen iterate, and regressed on until the fit
+    holds, so V^{i+1} ~ M V^i on the batch instead of a fraction of the way there. Where the
+    greedy intervals are short the backup contracts by only gamma^tau per step, and an online
+    update that moves V a fraction of the way per step does not outrun its own fitting noise."""
     evaluation_steps: int = 0
     """Steps of fitted policy evaluation of the tau_max policy before value iteration starts
     (targets Q(x, tau_max(w_hat); V) instead of min over tau): V^0 = V_{tau_max} >= V*, so value
@@ -93,7 +100,8 @@ class TrainingConfig:
     """Distinct sampling costs per batch (and on the probe set) when ``sampling_cost_range`` is set."""
 
     def __post_init__(self) -> None:
-        for name in ("batch_size", "max_steps", "patience", "probe_states", "properties_every", "checkpoint_every"):
+        for name in ("batch_size", "max_steps", "patience", "probe_states", "properties_every", "checkpoint_every",
+                     "fits_per_step"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
@@ -118,6 +126,60 @@ class TrainingConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def training_config(mapping: Mapping[str, Any] | None = None, overrides: Sequence[str] = ()) -> TrainingConfig:
+    """A TrainingConfig from a mapping (a training YAML) plus ``KEY=VALUE`` overrides.
+
+    Keys are TrainingConfig fields; ``approximator`` entries are merged over the default
+    approximator of the same kind, ``bellman`` is a BellmanSettings block. Overrides address
+    nested entries with dots (``approximator.output_scale=10``, ``bellman.tau_grid=12``) and
+    take YAML values (``sampling_cost_range=[0.001, 1000]``).
+
+    Raises
+    ------
+    ConfigError
+        Unknown keys (named, with the known ones), values that are not YAML or invalid.
+    """
+    import yaml
+
+    merged: dict[str, Any] = {key: dict(value) if isinstance(value, Mapping) else value
+                              for key, value in dict(mapping or {}).items()}
+    for text in overrides:
+        if not isinstance(text, str) or "=" not in text:
+            raise ConfigError(f"training override {text!r} must have the form KEY=VALUE, e.g. max_steps=2000")
+        key, _, raw = text.partition("=")
+        path = [part.strip() for part in key.strip().split(".")]
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            raise ConfigError(f"training override {key.strip()}: value {raw!r} is not valid YAML") from None
+        if len(path) == 1:
+            merged[path[0]] = value
+        elif len(path) == 2 and path[0] in ("approximator", "bellman"):
+            merged.setdefault(path[0], {})[path[1]] = value
+        else:
+            raise ConfigError(f"unknown training key {key.strip()!r} (nested keys live under approximator. or bellman.)")
+    fields = {f.name for f in dataclasses.fields(TrainingConfig)}
+    unknown = sorted(set(merged) - fields)
+    if unknown:
+        raise ConfigError(f"unknown training keys: {', '.join(map(str, unknown))} (known: {', '.join(sorted(fields))})")
+    if "approximator" in merged:
+        given = merged["approximator"]
+        if not isinstance(given, Mapping):
+            raise ConfigError(f"training approximator must be a mapping, got {given!r}")
+        default = TrainingConfig().approximator
+        base = default if given.get("kind", default["kind"]) == default["kind"] else {}
+        merged["approximator"] = {**base, **given}
+    if "bellman" in merged:
+        merged["bellman"] = from_mapping(BellmanSettings, merged["bellman"])
+    for key in ("sampling_cost_range",):
+        if key in merged and not isinstance(merged[key], (list, tuple)):
+            raise ConfigError(f"training {key} must be a list, got {merged[key]!r}")
+    try:
+        return TrainingConfig(**merged)
+    except TypeError as exc:
+        raise ConfigError(f"invalid training configuration: {exc}") from None
 
 
 class LowerBoundedValue:
@@ -382,6 +444,8 @@ def train_value_function(
         value.set_step_scale(1.0 / (1.0 + schedule_step / config.step_decay))
         before = value.clone() if measure else None
         loss = value.fit_step(features, targets)
+        for _ in range(config.fits_per_step - 1):
+            value.fit_step(features, targets)
         if measure:
             state["properties"].append(desired_properties(before, value, features[0], float(targets[0]),
                                                           domain=problem.domain, rng=rng))
