@@ -508,6 +508,54 @@ def test_controller_answers_an_estimate_with_command_and_schedule(ctx):
         probe.destroy_node()
 
 
+def _conditioned_network(directory, problem):
+    """A tiny value network conditioned on S in [1e-3, 1e3] for ``problem`` (seconds to train)."""
+    from selftrig_ros.core.artifacts import save_checkpoint
+    from selftrig_ros.core.problem import build_tau_max
+    from selftrig_ros.core.value_iteration import TrainingConfig, model_card, train_value_function
+
+    tau_max = build_tau_max(problem)
+    config = TrainingConfig(max_steps=3, batch_size=32, probe_states=32, sampling_cost_range=(1e-3, 1e3),
+                            cost_groups=2, approximator={"kind": "mlp", "output_scale": 10.0, "hidden": 8})
+    result = train_value_function(problem=problem, tau_max=tau_max, config=config)
+    path = directory / "conditioned.pt"
+    save_checkpoint(path, result.approximator, model_card(problem=problem, tau_max=tau_max, config=config,
+                                                          result=result))
+    return path
+
+
+def test_controller_takes_sampling_cost_and_policy_changes_at_runtime(ctx, tmp_path):
+    from selftrig_ros.core.problem import load_problem
+    from selftrig_ros.nodes.trigger_controller import TriggerController
+
+    problem = load_problem("tradeoff", ["tau_max=constant:0.25"])
+    model = _conditioned_network(tmp_path, problem)
+    controller = TriggerController(context=ctx, parameter_overrides=[
+        Parameter("problem", value="tradeoff"), Parameter("problem_set", value="tau_max=constant:0.25"),
+        Parameter("model_path", value=str(model))])
+    try:
+        assert controller.policy.name == "adp" and controller._problem.cost.sampling_cost == 0.01
+        state = np.array([[0.3, -0.2, 0.1]]), np.array([[1.0, 1.0]])
+        before = controller.policy._value_fn(np.column_stack(state))[0]
+        result = controller.set_parameters([Parameter("sampling_cost", value=5.0)])[0]
+        assert result.successful, result.reason
+        assert controller._problem.cost.sampling_cost == 5.0 and controller.policy.name == "adp"
+        # the floor S / (1 - gamma^tau_max) moved with S: the network answers for the new cost
+        assert controller.policy._value_fn(np.column_stack(state))[0] > before + 100
+        result = controller.set_parameters([Parameter("sampling_cost", value=5e4)])[0]
+        assert not result.successful and "outside the range" in result.reason and "50000" in result.reason
+        assert controller._problem.cost.sampling_cost == 5.0
+        result = controller.set_parameters([Parameter("policy", value="periodic"), Parameter("period", value=0.1)])[0]
+        assert result.successful
+        assert controller.policy.name == "periodic" and controller.policy.period == 0.1
+        assert controller.diagnostics.counters["parameter_changes_applied"] == 2
+        assert controller.diagnostics.counters["parameter_changes_rejected"] == 1
+        result = controller.set_parameters([Parameter("k1", value=2.0)])[0]
+        assert not result.successful and "read-only" in result.reason
+    finally:
+        controller.destroy_node()
+
+
 # ------------------------------------------------------------------ config and launch files
 
 

@@ -177,7 +177,9 @@ class ConfiguredNode(Node):
         self.check_parameters(config)
         self.config = config
         self.diagnostics = Diagnostics(self)
+        self._pending_config = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
 
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
         """Node.create_publisher without rclpy's default QoS-event handlers.
@@ -190,12 +192,18 @@ class ConfiguredNode(Node):
         return super().create_publisher(msg_type, topic, qos_profile, **kwargs)
 
     def check_parameters(self, config) -> None:
-        """Raise ParameterError when ``config`` cannot be used (hook; default: accept)."""
+        """Raise ParameterError when ``config`` cannot be used (hook; default: accept).
+
+        Called at start-up and, for a runtime change, from the on-set callback: validate only
+        (the change may still be refused by another callback); :meth:`apply_parameters` runs
+        once it is in force.
+        """
 
     def apply_parameters(self, config) -> None:
         """Take a validated runtime parameter change into effect (hook; default: store only)."""
 
     def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """Validate a change (rclpy's on-set callback): build and check the new config, apply nothing."""
         values = {name: self.get_parameter(name).value for name in self._param_names}
         values.update({p.name: p.value for p in parameters if p.name in self._param_names})
         try:
@@ -204,10 +212,17 @@ class ConfiguredNode(Node):
         except (SelftrigError, ValueError, TypeError) as exc:
             self.diagnostics.count("parameter_changes_rejected")
             return SetParametersResult(successful=False, reason=str(exc))
+        self._pending_config = config
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, parameters: list[Parameter]) -> None:
+        """Apply a change once every on-set callback accepted it (rclpy's post-set callback)."""
+        config, self._pending_config = self._pending_config, None
+        if config is None or config == self.config:
+            return
         self.config = config
         self.apply_parameters(config)
         self.diagnostics.count("parameter_changes_applied")
-        return SetParametersResult(successful=True)
 
 
 # ------------------------------------------------------------------------------------ messages

@@ -22,6 +22,7 @@ z = tau_min) and selftrig/next_transmission (Header, stamp t_i + tau, latched).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -50,16 +51,22 @@ class ControllerParams:
     problem: str = param("paper", "the control problem: preset name (paper, tradeoff) or problem YAML file")
     problem_set: str = param("", "overrides of the problem, KEY=VALUE separated by ';' "
                                  "(e.g. 'tau_max=constant:0.25; cost.sampling_cost=5')")
-    policy: str = param("adp", "triggering policy", choices=("adp", "tau_max", "periodic", "event"))
+    policy: str = param("adp", "triggering policy; changeable at runtime, effective at the next transmission",
+                        choices=("adp", "tau_max", "periodic", "event"), read_only=False)
+    sampling_cost: float = param(-1.0, "sampling cost S per transmission the adp policy trades against tracking "
+                                 "(< 0: the problem's cost.sampling_cost, which the node then shows here); "
+                                 "changeable at runtime, effective at the next transmission: within the "
+                                 "trained range of a network conditioned on S, else equal to its card's S",
+                                 low=-1.0, high=1e9, read_only=False)
     model_path: str = param("", "value network checkpoint for adp ('' = the network in the models directory whose card matches the problem)")
     fallback: str = param("none", "what to run when the adp model cannot be loaded", choices=("none", "tau_max"))
     tau_max: str = param("lmi", "tau_max provider (problem field tau_max)" + _CHECKED,
                          choices=("lmi", "mati", "constant"))
     tau_max_value: float = param(0.3, "tau_max of the 'constant' provider [s] (problem: tau_max=constant:VALUE)"
                                  + _CHECKED, low=1e-6, high=100.0)
-    period: float = param(0.3, "interval of the periodic policy [s]", low=1e-6, high=100.0)
-    event_sigma: float = param(0.5, "relative threshold of the event policy", low=0.0, high=100.0)
-    event_epsilon: float = param(0.05, "absolute floor of the event threshold", low=0.0, high=100.0)
+    period: float = param(0.3, "interval of the periodic policy [s]", low=1e-6, high=100.0, read_only=False)
+    event_sigma: float = param(0.5, "relative threshold of the event policy", low=0.0, high=100.0, read_only=False)
+    event_epsilon: float = param(0.05, "absolute floor of the event threshold", low=0.0, high=100.0, read_only=False)
     k1: float = param(1.5, "gain k1 of the tracking law (problem: gains.k1)" + _CHECKED, low=1e-9, high=1e3)
     k2: float = param(1.2, "gain k2 of the tracking law (problem: gains.k2)" + _CHECKED, low=1e-9, high=1e3)
     k3: float = param(1.1, "gain k3 of the tracking law (problem: gains.k3)" + _CHECKED, low=1e-9, high=1e3)
@@ -77,7 +84,10 @@ class ControllerParams:
         ``explicit``: names of the parameters given (nodes.problem_params.explicit_parameters);
         None = those that differ from their defaults.
         """
-        return node_problem(self, explicit)
+        problem = node_problem(self, explicit)
+        if self.sampling_cost < 0:
+            return problem
+        return dataclasses.replace(problem, cost=dataclasses.replace(problem.cost, sampling_cost=self.sampling_cost))
 
 
 def build_policy(cfg: ControllerParams, problem: ProblemConfig, tau_max=None):
@@ -135,8 +145,10 @@ class TriggerController(ConfiguredNode):
         super().__init__("trigger_controller", ControllerParams, **node_kwargs)
         cfg = self.config
         self._problem = cfg.problem_config(explicit_parameters(self))
+        self._pending_policy = None
         self.policy, fallback_reason = build_policy(cfg, self._problem)
         self.diagnostics.set_status("policy", self.policy.name)
+        self.diagnostics.set_status("sampling_cost", f"{self._problem.cost.sampling_cost:g}")
         if fallback_reason:
             self.diagnostics.set_status("fallback_reason", fallback_reason)
             self.diagnostics.warn(fallback_reason)
@@ -160,9 +172,32 @@ class TriggerController(ConfiguredNode):
 
     def check_parameters(self, config: ControllerParams) -> None:
         try:
-            config.problem_config(explicit_parameters(self))
+            problem = config.problem_config(explicit_parameters(self))
         except ValueError as exc:
             raise ParameterError(f"invalid problem parameters: {exc}") from exc
+        if not hasattr(self, "policy"):
+            return  # start-up: __init__ builds the policy itself
+        # A runtime change: build the new policy now, so that one which cannot be built (a
+        # sampling cost outside the network's range, a missing model) is refused with the
+        # reason, and the running policy stays in force; apply_parameters swaps it in.
+        try:
+            policy, fallback_reason = build_policy(config, problem)
+        except (ModelFileError, ValueError) as exc:
+            raise ParameterError(f"cannot switch to policy {config.policy!r} with sampling_cost "
+                                 f"{problem.cost.sampling_cost:g}: {exc}") from exc
+        if fallback_reason:
+            raise ParameterError(f"policy {config.policy!r} is not usable here: {fallback_reason}")
+        self._pending_policy = (config, problem, policy)
+
+    def apply_parameters(self, config: ControllerParams) -> None:
+        pending, self._pending_policy = self._pending_policy, None
+        if pending is None or pending[0] != config:
+            return
+        _, self._problem, self.policy = pending
+        self.diagnostics.set_status("policy", self.policy.name)
+        self.diagnostics.set_status("sampling_cost", f"{self._problem.cost.sampling_cost:g}")
+        self.get_logger().info(f"policy {self.policy.name}, sampling cost {self._problem.cost.sampling_cost:g} "
+                               "from the next transmission on")
 
     def _reset(self, _topic: str) -> None:
         self._estimates: dict[int, np.ndarray] = {}
