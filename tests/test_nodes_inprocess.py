@@ -548,7 +548,8 @@ def test_controller_takes_sampling_cost_and_policy_changes_at_runtime(ctx, tmp_p
         result = controller.set_parameters([Parameter("policy", value="periodic"), Parameter("period", value=0.1)])[0]
         assert result.successful
         assert controller.policy.name == "periodic" and controller.policy.period == 0.1
-        assert controller.diagnostics.counters["parameter_changes_applied"] == 2
+        # rclpy sets a list one parameter at a time: policy, then period
+        assert controller.diagnostics.counters["parameter_changes_applied"] == 3
         assert controller.diagnostics.counters["parameter_changes_rejected"] == 1
         result = controller.set_parameters([Parameter("k1", value=2.0)])[0]
         assert not result.successful and "read-only" in result.reason

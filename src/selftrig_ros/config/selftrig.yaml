@@ -68,12 +68,13 @@
   ros__parameters:
     problem: paper                 # preset (paper | tradeoff) or problem YAML path; tau_max is part of it
     problem_set: ""                # e.g. "tau_max=constant:0.3; cost.sampling_cost=5"
-    policy: adp                    # adp | tau_max | periodic | event
-    model_path: ""                 # "" = <models dir>/value_net.pt (its card must record this problem)
+    policy: adp                    # adp | tau_max | periodic | event (runtime: ros2 param set)
+    sampling_cost: -1.0            # S per transmission; < 0 = the problem's (runtime: ros2 param set)
+    model_path: ""                 # "" = the network in the models dir whose card matches the problem
     fallback: none                 # none | tau_max (run tau_max when the adp model is unusable)
-    period: 0.3
-    event_sigma: 0.5
-    event_epsilon: 0.05
+    period: 0.3                    # periodic policy [s] (runtime)
+    event_sigma: 0.5               # event policy (runtime)
+    event_epsilon: 0.05            # event policy (runtime)
     max_age: 5.0
     max_future: 0.05
 
