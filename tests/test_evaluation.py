@@ -163,7 +163,7 @@ def test_evaluate_cli_writes_json_and_prints_the_table(tmp_path, capsys):
                  "--json", str(target), *CLI_FAST])
     captured = capsys.readouterr()
     assert code == 0
-    assert "skipping adp" in captured.err and "value_net.pt" in captured.err
+    assert "skipping adp" in captured.err and "no value network in" in captured.err
     for name in ("tau_max", "periodic_0.1", "periodic_0.3", "event"):
         assert name in captured.out
     document = json.loads(target.read_text())

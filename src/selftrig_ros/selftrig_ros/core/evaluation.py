@@ -69,6 +69,8 @@ CONFIDENCE = 0.95
 METRICS = {
     "discounted_cost": "J: discounted tracking + sampling cost over [0, T]",
     "tracking_cost": "discounted integral of x'Qx + u'Ru",
+    "feedforward_cost": "the part of tracking_cost no sampling policy can change: the discounted integral of "
+                        "w_r' R w_r, the input cost of following the nominal reference at zero error",
     "sampling_cost": "discounted sum of S over received transmissions",
     "transmissions": "received transmissions",
     "transmission_rate": "received transmissions per second",
@@ -151,12 +153,29 @@ def default_tail_window(config: EpisodeConfig) -> float:
     return float(min(MAX_TAIL_WINDOW, config.horizon - last_start))
 
 
-def episode_metrics(result: EpisodeResult, cost: CostParams, tail_window: float) -> dict[str, float]:
-    """The :data:`METRICS` of one episode."""
+def feedforward_cost(config: EpisodeConfig, cost: CostParams) -> float:
+    """Discounted integral over [0, T] of w_r(t)' R w_r(t) for the nominal schedule (trapezoid on the cost samples).
+
+    u = control_law(x, w) equals the reference velocities at x = 0, so this input cost is paid by
+    every policy that tracks the reference; the cost a triggering policy can change is the rest.
+    (With the paper's discounting per transmission it is counted undiscounted, as the running
+    cost of eq. (5) is.)
+    """
+    times = np.linspace(0.0, config.horizon, config.sample_count)
+    rate = (config.schedule.nominal(times) ** 2) @ np.asarray(cost.r)
+    if cost.discounting == "smdp":
+        rate = rate * np.exp(cost.log_gamma * times)
+    return float(np.trapezoid(rate, times))
+
+
+def episode_metrics(result: EpisodeResult, cost: CostParams, tail_window: float,
+                    feedforward: float = math.nan) -> dict[str, float]:
+    """The :data:`METRICS` of one episode (``feedforward``: :func:`feedforward_cost` of its config)."""
     tail = tail_estimate(result, cost, tail_window)
     return {
         "discounted_cost": result.cost.discounted_cost,
         "tracking_cost": result.cost.tracking_cost,
+        "feedforward_cost": feedforward,
         "sampling_cost": result.cost.sampling_cost,
         "transmissions": float(result.cost.transmissions),
         "transmission_rate": result.cost.transmission_rate,
@@ -266,6 +285,9 @@ class EvaluationReport:
         widths = [max(len(row[i]) for row in cells) for i in range(len(cells[0]))]
         lines = [f"{self.episodes} episodes, T = {self.config.horizon:g} s, initial = {self.initial}, "
                  f"seed = {self.seed}, tail window = {self.tail_window:g} s; mean ± 95% CI half width (Student t)"]
+        floor = self.summary(self.policies[0], "feedforward_cost").mean
+        if math.isfinite(floor):
+            lines.append(f"feed-forward input cost (in every J and tracking, no policy can change it): {floor:.4g}")
         lines += ["  ".join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip() for row in cells]
         names = self.policies
         if len(names) > 1:
@@ -281,10 +303,14 @@ class EvaluationReport:
 
 
 def _format_summary(summary: Summary, digits: int) -> str:
+    """``mean ± half width`` with at least ``digits`` decimals, more when the half width needs them
+    (two significant digits of the CI), so a J of 2.1 ± 0.03 is not printed as 2.1 ± 0.0."""
     if not math.isfinite(summary.mean):
         return "n/a"
     if not math.isfinite(summary.half_width):
         return f"{summary.mean:.{digits}f}"
+    if summary.half_width > 0:
+        digits = max(digits, min(6, 1 - math.floor(math.log10(summary.half_width))))
     return f"{summary.mean:.{digits}f} ± {summary.half_width:.{digits}f}"
 
 
@@ -351,6 +377,7 @@ def evaluate(
     if tail_window is None:
         tail_window = default_tail_window(config)
     names = list(policies)
+    floor = feedforward_cost(config, problem.cost)
     samples: dict[str, dict[str, list[float]]] = {name: {metric: [] for metric in METRICS} for name in names}
     wall_time = dict.fromkeys(names, 0.0)
     for episode in tqdm(range(int(episodes)), desc="episodes", unit="ep", disable=not progress, leave=False):
@@ -358,7 +385,7 @@ def evaluate(
             started = time.perf_counter()
             result = simulate_episode(problem=problem, policy=policies[name], config=config, seed=(int(seed), episode))
             wall_time[name] += time.perf_counter() - started
-            for metric, value in episode_metrics(result, problem.cost, tail_window).items():
+            for metric, value in episode_metrics(result, problem.cost, tail_window, floor).items():
                 samples[name][metric].append(value)
     metrics = {name: {metric: np.asarray(values) for metric, values in per_policy.items()}
                for name, per_policy in samples.items()}
