@@ -429,7 +429,7 @@ def plot_pareto(result, *, path, title: str | None = None) -> Path:
     ax_cost.grid(alpha=0.3, which="both")
     ax_cost.legend(loc="upper left", fontsize=8)
     ax_excess.set_xscale("log")
-    ax_excess.set_yscale("symlog", linthresh=10.0)
+    ax_excess.set_yscale("symlog", linthresh=1.0)
     ax_excess.set_xlabel("sampling cost S per transmission [cost units] (log scale)")
     ax_excess.set_ylabel("excess over the optimum (J − J*) / J* [%] (symlog)")
     ax_excess.set_title("(c) excess of J over the optimum at S\n(paired 95 % CI; markers as in (b))")
