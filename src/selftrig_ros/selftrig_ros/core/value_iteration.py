@@ -70,6 +70,15 @@ class TrainingConfig:
     holds, so V^{i+1} ~ M V^i on the batch instead of a fraction of the way there. Where the
     greedy intervals are short the backup contracts by only gamma^tau per step, and an online
     update that moves V a fraction of the way per step does not outrun its own fitting noise."""
+    improve_every: int = 0
+    """0 = value iteration: the targets are (M V^i)(x) = min over tau of Q(x, tau; V^i). k > 0 =
+    modified policy iteration: the intervals are the greedy ones of a copy of V frozen every k
+    steps (policy improvement), the targets Q(x, tau_pi(x); V^i) at those intervals (fitted
+    policy evaluation). The minimum of noisy Q estimates is biased low, and where the greedy
+    tau ~ tau_min the backup contracts by only gamma^tau_min, so value iteration accumulates that
+    bias into values far below V* (measured on the tradeoff preset: 1/3 of the grid optimum at
+    the origin, with tau ~ tau_min chosen everywhere); an evaluation target has no minimum in
+    it, so every iterate stays the value of an actual policy, >= V* up to the fitting error."""
     evaluation_steps: int = 0
     """Steps of fitted policy evaluation of the tau_max policy before value iteration starts
     (targets Q(x, tau_max(w_hat); V) instead of min over tau): V^0 = V_{tau_max} >= V*, so value
@@ -115,6 +124,8 @@ class TrainingConfig:
             raise ConfigError("a network conditioned on the sampling cost needs baseline 'sampling_lower_bound'")
         if not isinstance(self.cost_groups, int) or self.cost_groups < 1:
             raise ConfigError(f"cost_groups must be a positive integer, got {self.cost_groups!r}")
+        if not isinstance(self.improve_every, int) or self.improve_every < 0:
+            raise ConfigError(f"improve_every must be an integer >= 0, got {self.improve_every!r}")
         if not isinstance(self.evaluation_steps, int) or self.evaluation_steps < 0:
             raise ConfigError(f"evaluation_steps must be an integer >= 0, got {self.evaluation_steps!r}")
         if not self.step_decay > 0:
@@ -357,26 +368,35 @@ class _Backups:
                 problem=_with_sampling_cost(self.problem, sampling_cost), tau_max=self.tau_max, settings=self.settings)
         return self._operators[sampling_cost]
 
-    def __call__(self, features: np.ndarray, value: ValueApproximator, *, evaluate_tau_max: bool = False
-                 ) -> tuple[np.ndarray, np.ndarray]:
-        """(targets (N,), tau* / tau_max (N,), NaN for tau_max-policy targets)."""
+    def __call__(self, features: np.ndarray, value: ValueApproximator, *, evaluate_tau_max: bool = False,
+                 policy_value: ValueApproximator | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(targets (N,), tau / tau_max (N,) of the intervals backed up).
+
+        Default: (M V)(x). ``evaluate_tau_max``: Q(x, tau_max; V). ``policy_value``: Q(x, tau; V)
+        at the greedy intervals tau of ``policy_value`` (fitted policy evaluation).
+        """
+        def bound(approximator, cost):
+            return approximator if features.shape[1] == 5 else approximator.with_sampling_cost(cost)
+
         if features.shape[1] == 5:
-            groups = [(np.arange(features.shape[0]), self.problem.cost.sampling_cost, value)]
+            groups = [(np.arange(features.shape[0]), self.problem.cost.sampling_cost)]
         else:
-            costs = features[:, 5]
-            groups = [(np.flatnonzero(costs == cost), float(cost), value.with_sampling_cost(float(cost)))  # type: ignore[attr-defined]
-                      for cost in np.unique(costs)]
+            groups = [(np.flatnonzero(features[:, 5] == cost), float(cost)) for cost in np.unique(features[:, 5])]
         targets = np.empty(features.shape[0])
-        ratios = np.full(features.shape[0], np.nan)
-        for rows, cost, bound_value in groups:
+        ratios = np.ones(features.shape[0])
+        for rows, cost in groups:
             operator = self.operator(cost)
             states = features[rows, :5]
             if evaluate_tau_max:
-                targets[rows] = tau_max_policy_targets(operator, states, bound_value)
-            else:
-                backup = bellman_targets(operator, states, bound_value)
+                targets[rows] = tau_max_policy_targets(operator, states, bound(value, cost))
+                continue
+            backup = bellman_targets(operator, states, bound(value if policy_value is None else policy_value, cost))
+            ratios[rows] = backup.tau_star / backup.tau_max
+            if policy_value is None:
                 targets[rows] = backup.value
-                ratios[rows] = backup.tau_star / backup.tau_max
+            else:
+                targets[rows] = operator.q_values(states[:, :3], states[:, 3:], backup.tau_star[:, None],
+                                                  bound(value, cost).predict)[0][:, 0]
         return targets, ratios
 
 
@@ -431,13 +451,17 @@ def train_value_function(
             raise ModelFileError(f"cannot resume: no checkpoint at {checkpoint}")
         state = _load_training_state(checkpoint, value, rng, config)
     previous = predict(probe)
+    policy: ValueApproximator | None = None  # the frozen copy whose greedy intervals are evaluated
     started = time.perf_counter() - state["elapsed"]
     change = math.inf
     while state["step"] < config.max_steps and state["below"] < config.patience:
         features = with_sampling_costs(rng, sample_states(rng, config.batch_size, problem, config),
                                        config.sampling_cost_range, config.cost_groups)
         evaluating = state["step"] < config.evaluation_steps
-        targets = backups(features, value, evaluate_tau_max=evaluating)[0]
+        improving_step = state["step"] - config.evaluation_steps
+        if config.improve_every and not evaluating and (policy is None or improving_step % config.improve_every == 0):
+            policy = value.clone()
+        targets = backups(features, value, evaluate_tau_max=evaluating, policy_value=policy)[0]
         schedule_step = state["step"] - (0 if evaluating else config.evaluation_steps)
         # The Desired Properties probe single-S networks (5 features) only.
         measure = not conditioned and (state["step"] + 1) % config.properties_every == 0
