@@ -52,6 +52,12 @@ class TrainingConfig:
     """Share of each batch drawn near the origin."""
     near_half_width: float = 5.0
     """Half width [m] of the near-origin box for x1, x2."""
+    near_heading: float = math.pi
+    """Half width [rad] of x3 in the near-origin box (pi: any heading). Where the closed loop lives
+    the heading error is a few tenths of a radian too; with headings uniform on (-pi, pi] and
+    references uniform on their box, a batch of 2048 holds about one state within 0.3 m / 0.3
+    rad / 0.3 m/s of (0, 0, 0, 1, 1), and where V is not flat (the tradeoff preset) the net never
+    learns the shape that decides tau there."""
     step_decay: float = 150.0
     """Step-size schedule lr_i = lr / (1 + i / step_decay) (Robbins-Monro): the online fits
     average out the sampling noise instead of chasing each batch, so the stopping rule can hold.
@@ -132,6 +138,8 @@ class TrainingConfig:
             raise ConfigError(f"step_decay must be > 0, got {self.step_decay!r}")
         if self.baseline not in BASELINES:
             raise ConfigError(f"baseline must be one of {', '.join(BASELINES)}, got {self.baseline!r}")
+        if not (self.near_heading > 0):
+            raise ConfigError(f"near_heading must be > 0, got {self.near_heading!r}")
         if not (self.epsilon > 0 and 0.0 <= self.near_fraction <= 1.0 and self.near_half_width > 0):
             raise ConfigError(f"invalid epsilon/near_fraction/near_half_width: {self.epsilon}, {self.near_fraction}, {self.near_half_width}")
 
@@ -333,7 +341,10 @@ def sample_states(rng: np.random.Generator, count: int, problem: ProblemConfig, 
     near = rng.random(count) < config.near_fraction
     half = np.where(near, min(config.near_half_width, domain.x_half_width), domain.x_half_width)
     x12 = rng.uniform(-1.0, 1.0, (count, 2)) * half[:, None]
-    x3 = rng.uniform(-math.pi, math.pi, count)
+    if config.near_heading >= math.pi:
+        x3 = rng.uniform(-math.pi, math.pi, count)
+    else:
+        x3 = rng.uniform(-1.0, 1.0, count) * np.where(near, config.near_heading, math.pi)
     v_r = rng.uniform(*domain.v_r_range, count)
     w_r = rng.uniform(*domain.w_r_range, count)
     return np.column_stack([x12, x3, v_r, w_r])
