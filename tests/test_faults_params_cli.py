@@ -34,7 +34,7 @@ NODES = {
     "particle_filter": ("selftrig_ros.nodes.particle_filter:ParticleFilterNode", ("n_particles", 1),
                         ("resampler", 3), "command_wait"),
     "trigger_controller": ("selftrig_ros.nodes.trigger_controller:TriggerController", ("tau_min", -1.0),
-                           ("policy", 2.0), None),
+                           ("model_path", 2.0), "period"),
 }
 CONTROLLER_BASE = [Parameter("policy", value="tau_max"), Parameter("problem_set", value="tau_max=constant:0.3")]
 

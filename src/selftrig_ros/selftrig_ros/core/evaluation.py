@@ -310,7 +310,7 @@ def _format_summary(summary: Summary, digits: int) -> str:
     if not math.isfinite(summary.half_width):
         return f"{summary.mean:.{digits}f}"
     if summary.half_width > 0:
-        digits = max(digits, min(6, 1 - math.floor(math.log10(summary.half_width))))
+        digits = max(digits, min(4, 1 - math.floor(math.log10(summary.half_width))))
     return f"{summary.mean:.{digits}f} ± {summary.half_width:.{digits}f}"
 
 

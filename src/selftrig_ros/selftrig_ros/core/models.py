@@ -81,7 +81,7 @@ def load_value_network(path: Path | None, problem: ProblemConfig, tau_max=None, 
     if not trained_range and not caller_ignores_cost:
         stated = ((card.get("problem") or {}).get("cost") or {}).get("sampling_cost")
         if stated != problem.cost.sampling_cost:
-            raise ModelFileError(f"model card {path.with_suffix('.json')} does not match: {SAMPLING_COST_PATH}: "
+            raise ModelFileError(f"{path} was made for another configuration: {SAMPLING_COST_PATH}: "
                                  f"card {stated!r}, expected {problem.cost.sampling_cost!r}")
     operator = BellmanOperator(problem=problem, tau_max=tau_max)
     try:
