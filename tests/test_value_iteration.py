@@ -119,3 +119,71 @@ def test_shipped_network_meets_the_stopping_rule_and_is_close_to_the_grid_optimu
     optimum = np.array(reference["optimum"]["value"])
     gap = np.abs(value.predict(features) - optimum) / optimum
     assert gap.max() < 0.05, f"shipped value {100 * gap.max():.1f}% away from the grid optimum"
+
+
+# ------------------------------------------------------------------ options for non-flat values
+
+
+def _tiny(**options):
+    base = dict(max_steps=4, batch_size=32, probe_states=32, approximator={"kind": "mlp", "output_scale": 5.0,
+                                                                          "hidden": 8})
+    return TrainingConfig(**(base | options))
+
+
+def test_training_config_reads_presets_and_dotted_overrides_and_names_bad_keys():
+    from selftrig_ros.core.errors import ConfigError
+    from selftrig_ros.core.value_iteration import training_config
+
+    config = training_config({"max_steps": 7, "approximator": {"output_scale": 10.0}},
+                             ["bellman.tau_grid=12", "sampling_cost_range=[0.001, 1000]", "double_estimator=true"])
+    assert config.max_steps == 7 and config.bellman.tau_grid == 12 and isinstance(config.bellman.tau_grid, int)
+    assert config.approximator["output_scale"] == 10.0 and config.approximator["position_scale"] == 2.0
+    assert config.sampling_cost_range == (0.001, 1000.0) and config.double_estimator
+    with pytest.raises(ConfigError, match="unknown training keys: nope"):
+        training_config({}, ["nope=1"])
+    with pytest.raises(ConfigError, match="sampling_cost_range"):
+        training_config({}, ["sampling_cost_range=[5, 1]"])
+
+
+@pytest.mark.parametrize("options", [dict(evaluation_steps=2), dict(evaluation_steps=1, improve_every=2),
+                                     dict(evaluation_steps=1, double_estimator=True, fits_per_step=2),
+                                     dict(near_heading=0.5, reference_points=((1.0, 1.0),), reference_spread=0.1)])
+def test_training_options_run_and_keep_the_sampling_distribution(options):
+    from selftrig_ros.core.value_iteration import sample_states
+
+    config = _tiny(**options)
+    result = train_value_function(problem=PROBLEM, tau_max=ConstantTauMax(problem=PROBLEM, value=0.4), config=config)
+    assert result.steps == 4 and np.isfinite(result.bellman_residual["sup"])
+    states = sample_states(np.random.default_rng(0), 4000, PROBLEM, config)
+    if "near_heading" in options:
+        near = np.abs(states[:, :2]).max(axis=1) <= config.near_half_width
+        assert np.mean(np.abs(states[near, 2]) <= 0.5) > 0.95
+        assert np.all(np.abs(states[:, 3:] - 1.0) <= 0.1 + 1e-12)
+
+
+def test_a_network_conditioned_on_the_sampling_cost_answers_for_any_s_in_its_range(tmp_path):
+    from selftrig_ros.core.artifacts import save_checkpoint
+    from selftrig_ros.core.errors import ConfigError, ModelFileError
+    from selftrig_ros.core.value_iteration import SamplingCostConditionedValue, model_card
+
+    tau_max = ConstantTauMax(problem=PROBLEM, value=0.4)
+    config = _tiny(sampling_cost_range=(1e-3, 1e3), cost_groups=2)
+    result = train_value_function(problem=PROBLEM, tau_max=tau_max, config=config)
+    value = result.approximator
+    assert isinstance(value, SamplingCostConditionedValue)
+    features = np.array([[0.2, -0.1, 0.05, 1.0, 1.0]])
+    floor = 1.0 / (1.0 - PROBLEM.cost.gamma ** 0.4)
+    low, high = value.with_sampling_cost(1.0), value.with_sampling_cost(100.0)
+    # V = S V_lb1 + excess(x, w, S): the floor moves exactly with S, the excess stays of tracking size
+    assert high.predict(features)[0] - low.predict(features)[0] == pytest.approx(
+        99.0 * floor + value.inner.predict(np.c_[features, [[100.0]]])[0] - value.inner.predict(np.c_[features, [[1.0]]])[0])
+    with pytest.raises(ConfigError, match=r"outside the range .*\[0.001, 1000\]"):
+        value.with_sampling_cost(2e3)
+    path = tmp_path / "conditioned.pt"
+    save_checkpoint(path, value, model_card(problem=PROBLEM, tau_max=tau_max, config=config, result=result))
+    loaded, card = load_value_network(path, dataclasses.replace(PROBLEM, cost=dataclasses.replace(
+        PROBLEM.cost, sampling_cost=3.0)), tau_max)
+    assert loaded.problem.cost.sampling_cost == 3.0 and card["training"]["sampling_cost_range"] == [0.001, 1000.0]
+    with pytest.raises(ModelFileError, match="outside the range"):
+        load_value_network(path, dataclasses.replace(PROBLEM, cost=dataclasses.replace(PROBLEM.cost,
+                                                                                       sampling_cost=5e3)), tau_max)

@@ -52,6 +52,13 @@ class TrainingConfig:
     """Share of each batch drawn near the origin."""
     near_half_width: float = 5.0
     """Half width [m] of the near-origin box for x1, x2."""
+    reference_points: tuple = ()
+    """() = transmitted references w_hat = (v_r, w_r) uniform on the Domain box. Otherwise (v_r, w_r)
+    points: each state's reference is one of them (chosen uniformly) plus a uniform offset within
+    +-``reference_spread`` (clipped to the box): the references the robot will be sent. The
+    network is then trained, and valid, near those references only."""
+    reference_spread: float = 0.3
+    """Half width [m/s, rad/s] of the offsets around ``reference_points``."""
     near_heading: float = math.pi
     """Half width [rad] of x3 in the near-origin box (pi: any heading). Where the closed loop lives
     the heading error is a few tenths of a radian too; with headings uniform on (-pi, pi] and
@@ -85,6 +92,12 @@ class TrainingConfig:
     bias into values far below V* (measured on the tradeoff preset: 1/3 of the grid optimum at
     the origin, with tau ~ tau_min chosen everywhere); an evaluation target has no minimum in
     it, so every iterate stays the value of an actual policy, >= V* up to the fitting error."""
+    double_estimator: bool = False
+    """Two networks, each fitted on its own batches (double Q-learning, van Hasselt 2010): the
+    targets of one are Q(x, tau; twin) at the interval tau that is greedy for itself, so the
+    error that made tau look best is not the error it is valued with. The minimum over tau of
+    one network's noisy Q is biased low, and the backup amplifies a per-step bias b into
+    b / (1 - gamma^tau) (~30 near the origin on the tradeoff preset)."""
     evaluation_steps: int = 0
     """Steps of fitted policy evaluation of the tau_max policy before value iteration starts
     (targets Q(x, tau_max(w_hat); V) instead of min over tau): V^0 = V_{tau_max} >= V*, so value
@@ -138,6 +151,11 @@ class TrainingConfig:
             raise ConfigError(f"step_decay must be > 0, got {self.step_decay!r}")
         if self.baseline not in BASELINES:
             raise ConfigError(f"baseline must be one of {', '.join(BASELINES)}, got {self.baseline!r}")
+        points = tuple(tuple(float(v) for v in point) for point in self.reference_points)
+        if any(len(point) != 2 for point in points) or not self.reference_spread >= 0:
+            raise ConfigError(f"reference_points must be (v_r, w_r) pairs and reference_spread >= 0, got "
+                              f"{self.reference_points!r}, {self.reference_spread!r}")
+        object.__setattr__(self, "reference_points", points)
         if not (self.near_heading > 0):
             raise ConfigError(f"near_heading must be > 0, got {self.near_heading!r}")
         if not (self.epsilon > 0 and 0.0 <= self.near_fraction <= 1.0 and self.near_half_width > 0):
@@ -345,8 +363,14 @@ def sample_states(rng: np.random.Generator, count: int, problem: ProblemConfig, 
         x3 = rng.uniform(-math.pi, math.pi, count)
     else:
         x3 = rng.uniform(-1.0, 1.0, count) * np.where(near, config.near_heading, math.pi)
-    v_r = rng.uniform(*domain.v_r_range, count)
-    w_r = rng.uniform(*domain.w_r_range, count)
+    if config.reference_points:
+        points = np.asarray(config.reference_points, dtype=np.float64)[rng.integers(0, len(config.reference_points), count)]
+        offsets = rng.uniform(-config.reference_spread, config.reference_spread, (count, 2))
+        v_r = np.clip(points[:, 0] + offsets[:, 0], *domain.v_r_range)
+        w_r = np.clip(points[:, 1] + offsets[:, 1], *domain.w_r_range)
+    else:
+        v_r = rng.uniform(*domain.v_r_range, count)
+        w_r = rng.uniform(*domain.w_r_range, count)
     return np.column_stack([x12, x3, v_r, w_r])
 
 
@@ -463,6 +487,8 @@ def train_value_function(
         state = _load_training_state(checkpoint, value, rng, config)
     previous = predict(probe)
     policy: ValueApproximator | None = None  # the frozen copy whose greedy intervals are evaluated
+    twin = (with_baseline(make_approximator(approximator_config, domain=problem.domain, rng=rng), config.baseline,
+                          operator) if config.double_estimator else None)
     started = time.perf_counter() - state["elapsed"]
     change = math.inf
     while state["step"] < config.max_steps and state["below"] < config.patience:
@@ -472,8 +498,19 @@ def train_value_function(
         improving_step = state["step"] - config.evaluation_steps
         if config.improve_every and not evaluating and (policy is None or improving_step % config.improve_every == 0):
             policy = value.clone()
-        targets = backups(features, value, evaluate_tau_max=evaluating, policy_value=policy)[0]
+        if twin is not None and not evaluating:
+            targets = backups(features, twin, policy_value=value)[0]
+        else:
+            targets = backups(features, value, evaluate_tau_max=evaluating, policy_value=policy)[0]
         schedule_step = state["step"] - (0 if evaluating else config.evaluation_steps)
+        if twin is not None:
+            twin_features = with_sampling_costs(rng, sample_states(rng, config.batch_size, problem, config),
+                                                config.sampling_cost_range, config.cost_groups)
+            twin_targets = backups(twin_features, value if not evaluating else twin, evaluate_tau_max=evaluating,
+                                   policy_value=None if evaluating else twin)[0]
+            twin.set_step_scale(1.0 / (1.0 + schedule_step / config.step_decay))
+            for _ in range(config.fits_per_step):
+                twin.fit_step(twin_features, twin_targets)
         # The Desired Properties probe single-S networks (5 features) only.
         measure = not conditioned and (state["step"] + 1) % config.properties_every == 0
         value.set_step_scale(1.0 / (1.0 + schedule_step / config.step_decay))
