@@ -107,7 +107,8 @@ def _run_graph(tmp_path, controller: dict, plant: dict | None = None, realtime_p
     return result, probe, logs
 
 
-def _check_run(result, probe, logs, *, settled_after: float = DURATION - 4.0, max_error: float = 0.75) -> None:
+def _check_run(result, probe, logs, *, settled_after: float = DURATION - 4.0, max_error: float = 0.75,
+               late_error: float = 0.25) -> None:
     """Common checks; the error must stay below ``max_error`` [m] and be below 0.25 m from
     ``settled_after`` [sim s] on."""
     assert result.ok, f"{result.problems} {result.returncodes}\n" + "\n".join(f"--- {n}\n{t}" for n, t in logs.items())
@@ -132,7 +133,7 @@ def _check_run(result, probe, logs, *, settled_after: float = DURATION - 4.0, ma
     last_seconds = np.asarray(transmissions) > settled_after * NS_PER_S
     # Starts 0.5 m off; the loop must keep the error small, also through the schedule switches.
     assert distance.max() < max_error, f"tracking error reached {distance.max():.3f} m"
-    assert distance[last_seconds].max() < 0.25, f"late tracking error {distance[last_seconds].max():.3f} m"
+    assert distance[last_seconds].max() < late_error, f"late tracking error {distance[last_seconds].max():.3f} m"
 
 
 def test_graph_tau_max_policy(tmp_path):
@@ -152,10 +153,16 @@ def test_graph_with_link_losses_predicts_and_still_follows_the_schedule(tmp_path
 def test_graph_adp_policy(tmp_path):
     """The shipped value network (trained with the default lmi tau_max) drives the schedule."""
     result, probe, logs = _run_graph(tmp_path, {"policy": "adp", "problem_set": "tau_max=lmi"})
-    # lmi allows intervals up to 1.2 s (mati: 0.4 s), so the error grows more between samples,
-    # most at the switch to (2, 2) at 8.8 s (0.8 m here; the simulator's max |x| is 1.60 +- 0.08 over
-    # 200 runs), and settles later than with mati.
-    _check_run(result, probe, logs, max_error=1.2, settled_after=10.5)
+    # lmi allows intervals up to 1.28 s (mati: 0.5 s), so the error grows more between samples,
+    # most at the switch to (2, 2) at 8.8 s, and settles later than with mati. Since the dual-cell
+    # lookup (tau_max 0.834 s instead of 0.669 s at (1, 1)) the simulator's max ||x|| (x3 counted
+    # like metres) over 200 runs has median 2.04, p90 2.88 (docs/results/evaluate.json; it was
+    # 1.60 +- 0.08 on average with the old bound); one graph run reached 1.97 m in position.
+    # With S = 15 the optimum samples as rarely as allowed, so the (2, 2) segment has not settled
+    # to 0.25 m 1.7 s after its switch any more: one run had 0.91, 0.29, 0.33, 0.66, 0.40 m at
+    # the transmissions after 10.5 s (tracking cost 3.53 against 3.24 with the old bound, J 187.5
+    # against 197.5 in evaluate.json). These bounds check that the loop stays stable and bounded.
+    _check_run(result, probe, logs, max_error=3.0, settled_after=10.5, late_error=1.5)
 
 
 def test_realtime_priority_prefixes_only_the_path_nodes_and_is_range_checked(tmp_path):
