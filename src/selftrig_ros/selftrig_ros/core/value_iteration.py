@@ -219,7 +219,26 @@ def training_config(mapping: Mapping[str, Any] | None = None, overrides: Sequenc
         raise ConfigError(f"invalid training configuration: {exc}") from None
 
 
-class LowerBoundedValue:
+class _BaselinedValue:
+    """What a value with a baseline delegates to its ``inner`` approximator (whose state and config
+    are saved; the model card records the baseline)."""
+
+    inner: ValueApproximator
+
+    def state_dict(self):
+        return self.inner.state_dict()
+
+    def load_state_dict(self, state) -> None:
+        self.inner.load_state_dict(state)
+
+    def config(self) -> dict:
+        return self.inner.config()
+
+    def set_step_scale(self, scale: float) -> None:
+        self.inner.set_step_scale(scale)
+
+
+class LowerBoundedValue(_BaselinedValue):
     """V(f) = V_lb(w_hat) + inner(f): an approximator that learns the excess over the lower bound.
 
     Implements the ValueApproximator protocol by delegation; ``predict`` is a
@@ -238,23 +257,11 @@ class LowerBoundedValue:
         excess = np.asarray(targets, dtype=np.float64) - self.predict.lower_bound(features[:, 3:])
         return self.inner.fit_step(features, excess)
 
-    def state_dict(self):
-        return self.inner.state_dict()
-
-    def load_state_dict(self, state) -> None:
-        self.inner.load_state_dict(state)
-
-    def config(self) -> dict:
-        return self.inner.config()
-
-    def set_step_scale(self, scale: float) -> None:
-        self.inner.set_step_scale(scale)
-
     def clone(self) -> "LowerBoundedValue":
         return LowerBoundedValue(self.inner.clone(), problem=self.predict.problem, tau_max=self.predict.tau_max)
 
 
-class SamplingCostConditionedValue:
+class SamplingCostConditionedValue(_BaselinedValue):
     """V(x, w_hat; S) = S V_lb1(w_hat) + inner(x, w_hat, S): one network for a range of sampling costs.
 
     V_lb1 = 1 / (1 - gamma^tau_max) is the lower bound per unit S (V_lb is linear in S), so the
@@ -298,18 +305,6 @@ class SamplingCostConditionedValue:
     def fit_step(self, features: np.ndarray, targets: np.ndarray) -> float:
         features = as_batch(features, 6, "features (x1, x2, x3, v_r, w_r, sampling cost)")
         return self.inner.fit_step(features, np.asarray(targets, dtype=np.float64) - self._floor(features))
-
-    def state_dict(self):
-        return self.inner.state_dict()
-
-    def load_state_dict(self, state) -> None:
-        self.inner.load_state_dict(state)
-
-    def config(self) -> dict:
-        return self.inner.config()
-
-    def set_step_scale(self, scale: float) -> None:
-        self.inner.set_step_scale(scale)
 
     def clone(self) -> "SamplingCostConditionedValue":
         return SamplingCostConditionedValue(self.inner.clone(), problem=self.problem, tau_max=self.predict.tau_max)
