@@ -62,7 +62,9 @@ class Probe(Node):
             self.true_errors.append(np.array([msg.vector.x, msg.vector.y, msg.vector.z]))
 
 
-def _run_graph(tmp_path, controller: dict, plant: dict | None = None, realtime_priority: int = 0):
+def _run_graph(tmp_path, controller: dict, plant: dict | None = None, realtime_priority: int = 0, during=None):
+    """Run the graph to its end; ``during(probe)``, when given, is called after every spin of the
+    observer (the run's sim time is the probe's latest measurement stamp)."""
     for name in ("plant_sim", "reference_generator", "particle_filter", "trigger_controller"):
         executable(name)
     overrides = {"plant_sim": {"duration": DURATION, "real_time_factor": 20.0, "wait_for_node": "graph_probe",
@@ -93,6 +95,8 @@ def _run_graph(tmp_path, controller: dict, plant: dict | None = None, realtime_p
             deadline = time.monotonic() + 90.0
             while plant.poll() is None and all(p.poll() is None for p in others) and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.02)
+                if during is not None:
+                    during(probe)
             # Drain what is still in flight after the plant's final messages.
             for _ in range(20):
                 executor.spin_once(timeout_sec=0.01)
@@ -163,6 +167,39 @@ def test_graph_adp_policy(tmp_path):
     # the transmissions after 10.5 s (tracking cost 3.53 against 3.24 with the old bound, J 187.5
     # against 197.5 in evaluate.json). These bounds check that the loop stays stable and bounded.
     _check_run(result, probe, logs, max_error=3.0, settled_after=10.5, late_error=1.5)
+
+
+def test_a_runtime_policy_change_changes_the_schedule_from_the_next_transmission(tmp_path):
+    """`ros2 param set /trigger_controller policy periodic` mid-run, as a parameter client."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    switch_at = 6 * NS_PER_S
+    request: dict = {}
+
+    def switch(probe: Probe) -> None:
+        if "future" in request or max(probe.stamps.get("selftrig/measurement", [0])) < switch_at:
+            return
+        client = AsyncParameterClient(probe, "trigger_controller")
+        request["sent_after"] = max(probe.stamps["selftrig/measurement"])
+        request["future"] = client.set_parameters([Parameter("period", value=0.1), Parameter("policy", value="periodic")])
+        request["client"] = client
+
+    # At 5x the 6 s of sim time after the request leave the parameter service 1.2 s of wall time.
+    result, probe, logs = _run_graph(tmp_path, {"policy": "tau_max", "problem_set": "tau_max=constant:0.3"},
+                                     plant={"real_time_factor": 5.0}, during=switch)
+    assert result.ok, f"{result.problems}\n" + "\n".join(f"--- {n}\n{t}" for n, t in logs.items())
+    assert request["future"].done(), "the controller did not answer the parameter request before the run ended"
+    answers = request["future"].result().results
+    assert [answer.successful for answer in answers] == [True, True], answers
+    transmissions = np.array(sorted(probe.stamps["selftrig/measurement"]))
+    intervals = np.diff(transmissions) / NS_PER_S
+    before = transmissions[1:] <= request["sent_after"]
+    assert np.allclose(intervals[before], 0.3, atol=1e-6), intervals[before]
+    # In force from the first decision after the change (lockstep: within a few transmissions).
+    changed = np.flatnonzero(~np.isclose(intervals, 0.3, atol=1e-6))
+    assert changed.size and transmissions[changed[0]] - request["sent_after"] <= 3 * 300_000_000
+    assert np.allclose(intervals[changed[0]:], 0.1, atol=1e-6), intervals[changed[0]:]
 
 
 def test_realtime_priority_prefixes_only_the_path_nodes_and_is_range_checked(tmp_path):
