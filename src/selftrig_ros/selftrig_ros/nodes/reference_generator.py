@@ -63,6 +63,8 @@ class ReferenceGenerator(ConfiguredNode):
         self._trajectory = self.config.trajectory()
         self._pose_pub = self.create_publisher(PoseStamped, "reference/pose", topic_qos("reference/pose"))
         self._twist_pub = self.create_publisher(TwistStamped, "reference/twist", topic_qos("reference/twist"))
+        self._period_ns = round(NS_PER_S / self.config.rate)
+        self._next_sample = 1  # index k of the next grid sample k * period to publish (0 is the initial one)
         self._timer = self.create_timer(1.0 / self.config.rate, self._publish_now)
         self._startup_timer = self.create_timer(0.5, self._publish_initial, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._publish_initial()
@@ -80,13 +82,28 @@ class ReferenceGenerator(ConfiguredNode):
         self.publish_sample(0)
 
     def _publish_now(self) -> None:
+        """Publish every sample of the sim-time grid k * period up to now, each stamped with its instant.
+
+        Stamped with the grid instant, not with the clock at the callback: a callback that runs
+        late (the /clock moved on meanwhile) used to stamp the sample later, and the plant, which
+        takes the newest sample younger than reference_max_age at a transmission, then took the
+        sample of the previous tick as fresh, with the previous disturbance draw: the measured
+        reference, hence tau_max and the whole run, depended on scheduling (test_graph saw 1 run
+        in 5 diverge). A callback that missed ticks publishes them all, in order.
+        """
         now = self.get_clock().now().nanoseconds
         if now <= 0:
             return
-        if now > self._trajectory.horizon * NS_PER_S:
-            self.diagnostics.warn(f"sim time {now / NS_PER_S:.1f} s is beyond horizon {self._trajectory.horizon} s")
-            return
-        self.publish_sample(now)
+        if now < (self._next_sample - 1) * self._period_ns:  # the clock went back: a restarted simulation
+            self._next_sample = now // self._period_ns
+        horizon_ns = self._trajectory.horizon * NS_PER_S
+        while self._next_sample * self._period_ns <= now:
+            t_ns = self._next_sample * self._period_ns
+            if t_ns > horizon_ns:
+                self.diagnostics.warn(f"sim time {t_ns / NS_PER_S:.1f} s is beyond horizon {self._trajectory.horizon} s")
+                return
+            self.publish_sample(t_ns)
+            self._next_sample += 1
 
     def publish_sample(self, t_ns: int) -> None:
         """Publish R2's exact pose and true velocity at sim time ``t_ns`` [ns]."""
