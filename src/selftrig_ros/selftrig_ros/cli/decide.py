@@ -28,7 +28,18 @@ def run(args: argparse.Namespace) -> int:
     from selftrig_ros.core.policies import AdpPolicy
     from selftrig_ros.core.problem import build_tau_max
 
+    from selftrig_ros.core.errors import ConfigError
+
     problem = problem_from_args(args)
+    # Outside C_x the network is an extrapolation and the flow overflows: refuse, do not clip silently.
+    bound = problem.domain.x_half_width
+    for name, value in zip(("X1", "X2", "X3"), args.state):
+        if not np.isfinite(value) or (name != "X3" and abs(value) > bound):
+            raise ConfigError(f"{name} = {value!r} is outside the problem's domain C_x (|x1|, |x2| <= {bound:g} m, "
+                              "x3 finite)")
+    for name, value in zip(("V", "W"), args.ref):
+        if not np.isfinite(value):
+            raise ConfigError(f"--ref {name} = {value!r} must be finite")
     tau_max = build_tau_max(problem)
     value, _ = load_value_network(args.model, problem, tau_max)
     policy = AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value.predict)

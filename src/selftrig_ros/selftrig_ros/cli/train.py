@@ -59,6 +59,15 @@ def load_training_preset(source: str) -> dict:
     return mapping
 
 
+def check_writable(directory: Path) -> None:
+    """Create ``directory`` and prove a file can be written there, before minutes of training (OSError if not)."""
+    import tempfile
+
+    directory.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile(dir=directory, prefix=".selftrig-write-check-"):
+        pass
+
+
 def default_training_preset(problem_source: str | None) -> str:
     """The training preset named like the problem preset, else ``paper``."""
     from selftrig_ros.core.paths import default_training_dir
@@ -83,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
     network = out / f"{args.name}.pt"
     if network.exists() and not (args.force or args.resume):
         raise FileExistsError(f"{network} exists; pass --force to overwrite it")
+    check_writable(out)
     tau_max = build_tau_max(problem)
     mapping = load_training_preset(args.training or default_training_preset(args.config))
     overrides = [f"{key}={value}" for key, value in QUICK_BUDGET.items()] if args.quick else []
