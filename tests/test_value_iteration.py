@@ -187,3 +187,10 @@ def test_a_network_conditioned_on_the_sampling_cost_answers_for_any_s_in_its_ran
     with pytest.raises(ModelFileError, match="outside the range"):
         load_value_network(path, dataclasses.replace(PROBLEM, cost=dataclasses.replace(PROBLEM.cost,
                                                                                        sampling_cost=5e3)), tau_max)
+
+
+def test_the_two_ways_of_choosing_target_intervals_are_exclusive():
+    from selftrig_ros.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="improve_every and double_estimator"):
+        _tiny(improve_every=2, double_estimator=True)

@@ -145,6 +145,9 @@ class TrainingConfig:
             raise ConfigError(f"cost_groups must be a positive integer, got {self.cost_groups!r}")
         if not isinstance(self.improve_every, int) or self.improve_every < 0:
             raise ConfigError(f"improve_every must be an integer >= 0, got {self.improve_every!r}")
+        if self.improve_every and self.double_estimator:
+            raise ConfigError("improve_every and double_estimator are two different ways to pick the intervals a "
+                              "target is valued at; use one")
         if not isinstance(self.evaluation_steps, int) or self.evaluation_steps < 0:
             raise ConfigError(f"evaluation_steps must be an integer >= 0, got {self.evaluation_steps!r}")
         if not self.step_decay > 0:
@@ -492,6 +495,7 @@ def train_value_function(
         evaluating = state["step"] < config.evaluation_steps
         improving_step = state["step"] - config.evaluation_steps
         if config.improve_every and not evaluating and (policy is None or improving_step % config.improve_every == 0):
+            # Policy improvement: freeze the intervals the next improve_every targets are valued at.
             policy = value.clone()
         if twin is not None and not evaluating:
             targets = backups(features, twin, policy_value=value)[0]
