@@ -13,7 +13,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export ROS_LOG_DIR ?= $(CURDIR)/build/ros_log
 export MPLBACKEND := Agg
 
-.PHONY: setup demo test test-fast bench faults soak train clean
+.PHONY: setup demo test test-fast bench faults soak flake train clean
 
 setup: $(STAMP) $(WS_STAMP)
 
@@ -52,6 +52,10 @@ faults: setup
 # x (SIGINT, SIGTERM, ros2-launch-style group SIGINT); counts in build/shutdown_soak.json.
 soak: setup
 	SELFTRIG_SOAK_CYCLES=$${SELFTRIG_SOAK_CYCLES:-50} $(PY) -m pytest tests/test_shutdown.py -k soak -s -q
+
+# The graph tests RUNS times in a row beside HOG busy-looping processes; per-test counts in build/flake.json.
+flake: setup
+	$(PY) benchmarks/flake.py --runs $${RUNS:-10} --hog $${HOG:-1} $${FLAKE_TESTS:-tests/test_graph.py tests/test_graph_startup.py}
 
 train: setup
 	$(VENV)/bin/selftrig train --out models

@@ -8,8 +8,12 @@ seconds at one real-time factor, records a bag and reads it back with
 Schedule keeping: every transmission t_i (selftrig/measurement or selftrig/transmission_lost
 stamp) after the first must happen at the instant s_i the controller scheduled after t_{i-1}
 (the first selftrig/next_transmission stamp > t_{i-1}); lateness = t_i - s_i, and a
-transmission with no schedule in (t_{i-1}, t_i] (the plant's fallback) counts as a miss. A rate
-passes when the run exits cleanly, nothing is missed and the max lateness <= 1 ms sim time.
+transmission with no schedule in (t_{i-1}, t_i] (the plant's fallback) counts as a miss. The
+schedule runs record every contract topic, and ``selftrig_ros.streams.check_streams`` counts,
+per topic, the samples in the bag against the sim-time schedule (every grid instant of /clock,
+robot/pose and the reference; every transmission's measurement, command, estimate, tau and
+schedule). A rate passes when the run exits cleanly, nothing is missed, the max lateness
+<= 1 ms sim time and every topic is complete in the bag.
 Both plant modes are run: ``lockstep`` (the shipped default: sim time holds at each
 transmission until the controller answered, so lateness stays 0 and a slow graph shows as a
 lower achieved rate instead) and free-running (``lockstep: false``: sim time never waits, so a
@@ -189,17 +193,24 @@ def node_latency_stats(diagnostics: dict[str, dict[str, str]]) -> dict:
 
 
 def run_once(rate: float, lockstep: bool, duration: float, policy: str, workdir: Path,
-             label: str = "", realtime_priority: int = 0) -> tuple[dict, dict[str, np.ndarray]]:
-    """One recorded graph run; (record, latencies [ms] publish to publish and at the recorder)."""
+             label: str = "", realtime_priority: int = 0,
+             streams: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
+    """One recorded graph run; (record, latencies [ms] publish to publish and at the recorder).
+
+    With ``streams`` the recorder takes every contract topic and the record says, per topic,
+    whether the bag is complete (the latency runs record only what they measure).
+    """
+    from selftrig_ros.streams import check_streams
+
     from selftrig_ros.launcher import GRAPH_NODES, run_graph
 
     tag = f"{label}rate{rate:g}_{'lockstep' if lockstep else 'free'}_rt{realtime_priority}"  # no bag is overwritten
     bag = workdir / f"bag_{tag}"
     overrides = {
-        "plant_sim": {"duration": duration, "real_time_factor": float(rate), "lockstep": lockstep,
-                      "wait_for_node": "recorder"},
+        "plant_sim": {"duration": duration, "real_time_factor": float(rate), "lockstep": lockstep},
         "trigger_controller": {"policy": policy},
-        "recorder": {"bag_path": str(bag), "use_sim_time": False, "topics": list(RECORDED)},
+        "recorder": {"bag_path": str(bag), "use_sim_time": False,
+                     **({} if streams else {"topics": list(RECORDED)})},
     }
     with PublishTimeProbe(domain_id=DOMAIN_ID) as probe:
         result = run_graph(domain_id=DOMAIN_ID, log_dir=workdir / f"logs_{tag}", overrides=overrides,
@@ -211,10 +222,16 @@ def run_once(rate: float, lockstep: bool, duration: float, policy: str, workdir:
     try:
         analysis, arrival_latency = analyse_bag(bag, duration)
         record.update(analysis)
+        if streams:
+            check = check_streams(bag, duration=duration)
+            record["streams"] = {topic: {"expected": r.expected, "recorded": r.recorded, "repeated": r.repeated}
+                                 for topic, r in check.reports.items()}
+            record["incomplete_topics"] = [r.describe() for r in check.reports.values() if not r.complete]
     except Exception as exc:  # a broken run leaves no readable bag: report it, do not abort the suite
         record["bag_error"] = f"{type(exc).__name__}: {exc}"
     record["kept_schedule"] = bool(result.ok and "bag_error" not in record and record["transmissions"] > 1
-                                   and record["unscheduled_transmissions"] == 0 and record["late_over_1ms"] == 0)
+                                   and record["unscheduled_transmissions"] == 0 and record["late_over_1ms"] == 0
+                                   and not record.get("incomplete_topics"))
     return record, {"publish": probe.latency_ms(), "recorder_arrival": arrival_latency}
 
 
@@ -258,10 +275,11 @@ def run(rates: list[float], duration: float, latency_duration: float, latency_ra
         runs = []
         for lockstep in (True, False):
             for rate in rates:
-                runs.append(run_once(rate, lockstep, duration, policy, workdir)[0])
+                runs.append(run_once(rate, lockstep, duration, policy, workdir, streams=True)[0])
                 print(f"  graph rate {rate:g}x lockstep={lockstep}: kept={runs[-1]['kept_schedule']} "
                       f"max lateness {runs[-1].get('max_lateness_ms')} ms, "
-                      f"unscheduled {runs[-1].get('unscheduled_transmissions')}", flush=True)
+                      f"unscheduled {runs[-1].get('unscheduled_transmissions')}, "
+                      f"incomplete {runs[-1].get('incomplete_topics')}", flush=True)
         latency_cases = [(rate, 0) for rate in latency_rates]
         refusal = realtime_refusal(realtime_priority) if realtime_priority else "not requested"
         if refusal is None:  # the path nodes under SCHED_FIFO, at the headline rate

@@ -191,8 +191,7 @@ def run_recorded_graph(domain_id: int, workdir: Path, *, plant: dict | None = No
     from selftrig_ros.launcher import GRAPH_NODES, run_graph
 
     bag = workdir / "bag"
-    overrides = {"plant_sim": {"duration": duration, "real_time_factor": rate, "wait_for_node": "recorder",
-                               **(plant or {})},
+    overrides = {"plant_sim": {"duration": duration, "real_time_factor": rate, **(plant or {})},
                  "trigger_controller": dict(controller or CONTROLLER),
                  "recorder": {"bag_path": str(bag), "use_sim_time": True}}
     result = run_graph(domain_id=domain_id, log_dir=workdir / "logs", timeout=timeout, overrides=overrides,

@@ -27,6 +27,7 @@ from std_msgs.msg import Header  # noqa: E402
 import faultutil  # noqa: E402
 from rosutil import private_context, wait_for  # noqa: E402
 from selftrig_ros.nodes.common import NS_PER_S, RunComplete, contract_class, stamp_ns, to_stamp, topic_qos  # noqa: E402
+from selftrig_ros.nodes.readiness import Readiness  # noqa: E402
 
 DOMAIN_FILTER, DOMAIN_CONTROLLER, DOMAIN_PLANT = 70, 71, 72
 T_NS = 20 * NS_PER_S  # node clock during the injections (sim-time nodes)
@@ -52,6 +53,10 @@ class Injector(Node):
     def listen(self, topic: str) -> None:
         self.create_subscription(contract_class(topic), topic,
                                  lambda m: self.received.setdefault(topic, []).append(m), topic_qos(topic))
+
+    def join(self, on_go) -> None:
+        """Take part in the readiness handshake (after the last listen): the plant starts on it."""
+        self.readiness = Readiness(self, on_go=on_go)
 
 
 def _inject_all(node, injector: Injector, executor, topics: dict[str, dict], now_ns) -> list[dict]:
@@ -196,20 +201,23 @@ def test_plant_rejects_every_defect_and_finishes_its_run():
     topics = ["cmd_vel", "selftrig/next_transmission", "reference/pose", "reference/twist"]
     with private_context(DOMAIN_PLANT) as ctx:
         plant = PlantSim(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in dict(
-            duration=40.0, real_time_factor=10.0, lockstep=False, reference_max_age=0.0, startup_timeout=20.0).items()])
+            duration=40.0, real_time_factor=10.0, lockstep=False, reference_max_age=0.0, startup_timeout=20.0,
+            participants=["fault_injector"]).items()])
         injector = Injector(ctx, topics)
         for topic in ("selftrig/measurement", "selftrig/reference_measurement"):
             injector.listen(topic)
+
+        def startup_samples():  # the injector stands in for the generator and the controller
+            injector.pubs["reference/twist"].publish(faultutil.valid_message("reference/twist", 0))
+            injector.pubs["reference/pose"].publish(faultutil.valid_message("reference/pose", 0))
+            injector.pubs["selftrig/next_transmission"].publish(Header(stamp=to_stamp(0)))
+        injector.join(startup_samples)
         executor = SingleThreadedExecutor(context=ctx)
         for n in (plant, injector):
             executor.add_node(n)
         try:
-            def start_step():
-                injector.pubs["reference/twist"].publish(faultutil.valid_message("reference/twist", 0))
-                injector.pubs["reference/pose"].publish(faultutil.valid_message("reference/pose", 0))
-                injector.pubs["selftrig/next_transmission"].publish(Header(stamp=to_stamp(0)))
-                executor.spin_once(timeout_sec=0.02)
-            wait_for(lambda: plant._phase != "startup", 20.0, step=start_step, what="plant start-up")
+            wait_for(lambda: plant._phase != "startup", 20.0, step=lambda: executor.spin_once(timeout_sec=0.02),
+                     what="plant start-up")
             wait_for(lambda: plant.t_ns > 8 * NS_PER_S, 20.0, step=lambda: executor.spin_once(timeout_sec=0.01),
                      what="sim time to pass max_age")
             rows = _inject_all(plant, injector, executor,

@@ -30,6 +30,7 @@ import faultutil  # noqa: E402
 from rosutil import executable, private_context, wait_for  # noqa: E402
 from selftrig_ros.launcher import GRAPH_NODES, Graph  # noqa: E402
 from selftrig_ros.nodes.common import NS_PER_S, contract_class, stamp_ns, topic_qos  # noqa: E402
+from selftrig_ros.nodes.readiness import Readiness  # noqa: E402
 
 pytestmark = [pytest.mark.faults_long, pytest.mark.graph]
 
@@ -58,9 +59,12 @@ def _kinds(topic: str) -> list[str]:
     return [k for k in kinds if not (k == "out_of_order" and topic == "selftrig/transmission_lost")]
 
 
+INJECTOR_NAME = "fault_injector"
+
+
 class Injector(Node):
     def __init__(self, ctx) -> None:
-        super().__init__("fault_injector", context=ctx)
+        super().__init__(INJECTOR_NAME, context=ctx)
         topics = sorted({t for subs in SUBSCRIPTIONS.values() for t in subs})
         # Depth 100 also for the latched schedule: a depth-1 history would replace one injected
         # sample by the next before delivery.
@@ -72,6 +76,8 @@ class Injector(Node):
         self.diagnostics: dict[str, dict[str, str]] = {}
         self.create_subscription(ClockMsg, "/clock", lambda m: setattr(self, "clock_ns", stamp_ns(m.clock)), 10)
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, 50)
+        # Last: the graph starts only when every injector writer has matched its readers.
+        self.readiness = Readiness(self)
 
     @staticmethod
     def _qos(topic: str):
@@ -99,7 +105,7 @@ def test_malformed_messages_into_a_running_graph(tmp_path):
     for name in GRAPH_NODES + ("recorder",):
         executable(name)
     bag = tmp_path / "bag"
-    overrides = {"plant_sim": {"duration": DURATION, "real_time_factor": 5.0, "wait_for_node": "fault_injector"},
+    overrides = {"plant_sim": {"duration": DURATION, "real_time_factor": 5.0},
                  "trigger_controller": dict(faultutil.CONTROLLER), "recorder": {"bag_path": str(bag), "use_sim_time": True}}
     with private_context(DOMAIN_ID) as ctx:
         injector = Injector(ctx)
@@ -107,7 +113,7 @@ def test_malformed_messages_into_a_running_graph(tmp_path):
         executor.add_node(injector)
         spin = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
         graph = Graph(domain_id=DOMAIN_ID, log_dir=tmp_path / "logs", overrides=overrides,
-                      nodes=("recorder",) + GRAPH_NODES)
+                      nodes=("recorder",) + GRAPH_NODES, observers=(INJECTOR_NAME,))
         try:
             graph.start()
             # Stale stamps lie STALE_S before the clock: start once they are >= 0.

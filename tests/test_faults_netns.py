@@ -74,7 +74,7 @@ def _run_split(robot: str, base: str, workdir: Path, discovery: str, plant: dict
 
     bag = workdir / "bag"
     graph = Graph(domain_id=DOMAIN_ID, log_dir=workdir, nodes=ROBOT_NODES + BASE_NODES, overrides={
-        "plant_sim": {"duration": 12.0, "real_time_factor": 10.0, "wait_for_node": "recorder", **plant},
+        "plant_sim": {"duration": 12.0, "real_time_factor": 10.0, **plant},
         "trigger_controller": dict(faultutil.CONTROLLER), "recorder": {"bag_path": str(bag), "use_sim_time": True}})
     env = ros_env(DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE=discovery)
     processes = {name: _start(robot if name in ROBOT_NODES else base, graph.command(name), workdir / f"{name}.log", env)

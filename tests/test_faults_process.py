@@ -32,6 +32,7 @@ import faultutil  # noqa: E402
 from rosutil import executable, private_context, wait_for  # noqa: E402
 from selftrig_ros.launcher import Graph, NodeProcess, ros_environment  # noqa: E402
 from selftrig_ros.nodes.common import NS_PER_S, contract_class, stamp_ns, to_stamp, topic_qos  # noqa: E402
+from selftrig_ros.nodes.readiness import Readiness  # noqa: E402
 
 
 DOMAIN_ID = 78
@@ -40,9 +41,12 @@ WATCHDOG_S = 0.5
 KILL_AT_S = {"particle_filter": 6.0, "trigger_controller": 16.0}
 
 
+PROBE_NAME = "fault_probe"
+
+
 class Probe(Node):
     def __init__(self, ctx) -> None:
-        super().__init__("fault_probe", context=ctx)
+        super().__init__(PROBE_NAME, context=ctx)
         self.clock_ns = 0
         self.commands: list[tuple[int, float]] = []      # (stamp, wall time received)
         self.transmissions: list[int] = []               # measurement or lost stamps
@@ -125,16 +129,16 @@ def _figure(rows: list[dict]):
 def test_kill_9_filter_then_controller_and_restart(tmp_path):
     for name in ("plant_sim", "reference_generator", "particle_filter", "trigger_controller"):
         executable(name)
-    overrides = {"plant_sim": {"duration": DURATION, "real_time_factor": 5.0, "wait_for_node": "fault_probe",
-                               "lockstep_timeout": 0.3, "watchdog_timeout": WATCHDOG_S},
+    overrides = {"plant_sim": {"duration": DURATION, "real_time_factor": 5.0, "lockstep_timeout": 0.3, "watchdog_timeout": WATCHDOG_S},
                  "trigger_controller": dict(faultutil.CONTROLLER)}
     rows = []
     with private_context(DOMAIN_ID) as ctx:
         probe = Probe(ctx)
+        readiness = Readiness(probe)  # noqa: F841 (kept for the run: the plant waits for it)
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(probe)
         spin = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
-        graph = Graph(domain_id=DOMAIN_ID, log_dir=tmp_path / "logs", overrides=overrides)
+        graph = Graph(domain_id=DOMAIN_ID, log_dir=tmp_path / "logs", overrides=overrides, observers=(PROBE_NAME,))
         try:
             graph.start()
             for victim in ("particle_filter", "trigger_controller"):
@@ -177,11 +181,13 @@ class _AnswersThenFalls(Probe):
         self.create_subscription(TwistStamped, "selftrig/reference_measurement", lambda _m: None,
                                  topic_qos("selftrig/reference_measurement"))
         self.create_subscription(Vector3Stamped, "selftrig/measurement", self.answer, topic_qos("selftrig/measurement"))
-        self.schedule_pub.publish(Header(stamp=to_stamp(0)))
+        # It stands in for the generator and the controller: on "go" it sends their start-up samples.
+        self.readiness = Readiness(self, on_go=self.publish_startup_samples)
 
-    def publish_reference(self) -> None:
+    def publish_startup_samples(self) -> None:
         for topic, publisher in self.reference.items():
             publisher.publish(faultutil.valid_message(topic, 0))
+        self.schedule_pub.publish(Header(stamp=to_stamp(0)))
 
     def answer(self, msg) -> None:
         if self.answers <= 0:
@@ -201,17 +207,14 @@ def test_watchdog_is_not_postponed_by_fallback_transmissions():
     with private_context(DOMAIN_ID + 1) as ctx:
         plant = PlantSim(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in dict(
             duration=100.0, real_time_factor=10.0, reference_max_age=0.0, lockstep_timeout=0.02, fallback_interval=0.1,
-            watchdog_timeout=WATCHDOG_S, startup_timeout=20.0).items()])
+            watchdog_timeout=WATCHDOG_S, startup_timeout=20.0, participants=[PROBE_NAME]).items()])
         fake = _AnswersThenFalls(ctx, answers=3)
         executor = SingleThreadedExecutor(context=ctx)
         for node in (plant, fake):
             executor.add_node(node)
         spin = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
         try:
-            def start():
-                fake.publish_reference()
-                spin()
-            wait_for(lambda: plant._phase != "startup", 20.0, step=start, what="plant start-up")
+            wait_for(lambda: plant._phase != "startup", 20.0, step=spin, what="plant start-up")
             wait_for(lambda: plant.watchdog_stopped, 30.0, step=spin, what="the watchdog")
             due = plant.transmissions[3][0]  # the first transmission nobody answered
             wait_for(lambda: fake.stopped_since(due) is not None, 30.0, step=spin, what="robot/pose of the stop")

@@ -1,6 +1,7 @@
 """The whole node graph as processes (selftrig_ros.launcher), observed by an in-test probe node.
 
-The plant holds t = 0 until the probe (wait_for_node) is subscribed, so the probe sees every
+The probe takes part in the readiness handshake (nodes.readiness) as an observer: the plant
+holds t = 0 until the probe's readers have matched every writer, so the probe sees every
 transmission from the first one.
 """
 
@@ -21,26 +22,23 @@ from std_msgs.msg import Header  # noqa: E402
 
 from rosutil import REPO, executable, private_context, wait_for  # noqa: E402
 from selftrig_ros.launcher import Graph  # noqa: E402
-from selftrig_ros.nodes.common import NS_PER_S, all_writers_matched, stamp_ns, topic_qos  # noqa: E402
+from selftrig_ros.nodes.common import NS_PER_S, stamp_ns, topic_qos  # noqa: E402
+from selftrig_ros.nodes.readiness import Readiness  # noqa: E402
 
 pytestmark = pytest.mark.graph
 
 DOMAIN_ID = 55
 # A fresh domain per graph run: participants of the previous run linger in discovery for their
-# lease, and the plant could otherwise see the *old* graph_probe and start before the new one
-# has subscribed.
+# lease (the graph would show their endpoints, which the new run would then wait for).
 GRAPH_DOMAINS = itertools.count(57)
 DURATION = 12.0
 LATENESS_NS = 1_000_000  # 1 ms of sim time
-
-
-PROBE_TOPICS = ("selftrig/measurement", "selftrig/transmission_lost", "cmd_vel", "selftrig/next_transmission",
-                "selftrig/true_error")
+PROBE_NAME = "graph_observer"
 
 
 class Probe(Node):
     def __init__(self, ctx) -> None:
-        super().__init__("graph_observer", context=ctx)
+        super().__init__(PROBE_NAME, context=ctx)
         self.stamps: dict[str, list[int]] = {}
         self.true_errors: list[np.ndarray] = []
         for topic, cls in (("selftrig/measurement", Vector3Stamped), ("selftrig/transmission_lost", Header),
@@ -49,11 +47,7 @@ class Probe(Node):
             qos = topic_qos(topic, depth=1000)
             qos.depth = 1000  # also for the latched schedule: keep every sample, not only the last
             self.create_subscription(cls, topic, lambda msg, t=topic: self.on_message(t, msg), qos)
-
-    def matched_every_publisher(self) -> bool:
-        """Each observed topic has a publisher, and this node's reader has matched all of them."""
-        return all(all_writers_matched(self, sub) for sub in self.subscriptions
-                   if sub.topic_name.lstrip("/") in PROBE_TOPICS)
+        self.readiness = Readiness(self)
 
     def on_message(self, topic: str, msg) -> None:
         header = msg if isinstance(msg, Header) else msg.header
@@ -67,8 +61,7 @@ def _run_graph(tmp_path, controller: dict, plant: dict | None = None, realtime_p
     observer (the run's sim time is the probe's latest measurement stamp)."""
     for name in ("plant_sim", "reference_generator", "particle_filter", "trigger_controller"):
         executable(name)
-    overrides = {"plant_sim": {"duration": DURATION, "real_time_factor": 20.0, "wait_for_node": "graph_probe",
-                               **(plant or {})},
+    overrides = {"plant_sim": {"duration": DURATION, "real_time_factor": 20.0, **(plant or {})},
                  "trigger_controller": controller}
     domain_id = next(GRAPH_DOMAINS)
     with private_context(domain_id) as ctx:
@@ -76,20 +69,9 @@ def _run_graph(tmp_path, controller: dict, plant: dict | None = None, realtime_p
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(probe)
         graph = Graph(domain_id=domain_id, log_dir=tmp_path / "logs", overrides=overrides,
-                      realtime_priority=realtime_priority)
-        go_signal = None
+                      observers=(PROBE_NAME,), realtime_priority=realtime_priority)
         try:
             graph.start()
-            # The plant starts sim time once a node named graph_probe has subscriptions: create it
-            # only when the observer sees a publisher on every topic it records, so it misses nothing.
-            # Matched, not only discovered: a reader that has not matched a writer yet misses its samples.
-            wait_for(probe.matched_every_publisher, timeout=60.0,
-                     step=lambda: executor.spin_once(timeout_sec=0.05), what="publishers of every observed topic")
-            go_signal = Node("graph_probe", context=ctx)
-            # The plant waits for this node to *have subscriptions* (like the recorder's).
-            go_signal.create_subscription(Header, "selftrig/next_transmission", lambda _msg: None,
-                                          topic_qos("selftrig/next_transmission"))
-            executor.add_node(go_signal)
             plant = graph.processes["plant_sim"].process
             others = [p.process for n, p in graph.processes.items() if n != "plant_sim"]
             deadline = time.monotonic() + 90.0
@@ -105,8 +87,6 @@ def _run_graph(tmp_path, controller: dict, plant: dict | None = None, realtime_p
             graph.stop()
             executor.shutdown()
             probe.destroy_node()
-            if go_signal is not None:
-                go_signal.destroy_node()
     logs = {n: p.log_tail() for n, p in graph.processes.items()}
     return result, probe, logs
 
@@ -263,18 +243,15 @@ def _node_process(name: str, tmp_path, *params: str):
 def test_node_exits_0_on_sigterm(tmp_path):
     import signal
 
-    from geometry_msgs.msg import PoseStamped
-
     process = _node_process("reference_generator", tmp_path)
     try:
         with private_context(DOMAIN_ID + 1) as ctx:
             probe = Node("sigterm_probe", context=ctx)
-            poses = []
-            probe.create_subscription(PoseStamped, "reference/pose", poses.append, 10)
+            readiness = Readiness(probe)
             executor = SingleThreadedExecutor(context=ctx)
             executor.add_node(probe)
-            wait_for(lambda: poses or process.poll() is not None, 30.0,
-                     step=lambda: executor.spin_once(timeout_sec=0.05), what="the node to publish")
+            wait_for(lambda: "/reference_generator" in readiness.declarations or process.poll() is not None, 30.0,
+                     step=lambda: executor.spin_once(timeout_sec=0.05), what="the node's readiness declaration")
             executor.shutdown()
             probe.destroy_node()
         assert process.poll() is None, (tmp_path / "reference_generator.log").read_text()

@@ -27,6 +27,7 @@ from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory  
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME,  # noqa: E402
                                        ParameterError, RunComplete, stamp_ns, to_stamp, topic_qos)
 from selftrig_ros.nodes.plant_sim import PlantSim  # noqa: E402
+from selftrig_ros.nodes.readiness import GO, Readiness  # noqa: E402
 from selftrig_ros.nodes.reference_generator import ReferenceGenerator  # noqa: E402
 
 DOMAIN_ID = 53
@@ -57,7 +58,8 @@ def _twist(stamp_ns_value: int, frame: str, v: float, w: float) -> TwistStamped:
 
 
 class FakeController(Node):
-    """Reference sample at t = 0, the initial schedule, then answers transmissions with given taus."""
+    """Stands in for the generator and the controller: on "go" (nodes.readiness) the reference
+    sample at t = 0 and the initial schedule, then it answers transmissions with given taus."""
 
     def __init__(self, ctx, taus: list[float], answers: int | None = None) -> None:
         super().__init__("fake_controller", context=ctx)
@@ -74,14 +76,15 @@ class FakeController(Node):
                                  topic_qos("selftrig/measurement"))
         self.create_subscription(TwistStamped, "selftrig/reference_measurement", lambda _m: None,
                                  topic_qos("selftrig/reference_measurement"))
-        self.schedule_pub.publish(Header(stamp=to_stamp(0)))
+        self.readiness = Readiness(self, on_go=self.publish_startup_samples)
 
-    def publish_reference(self) -> None:
+    def publish_startup_samples(self) -> None:
         pose = PoseStamped()
         pose.header.frame_id = WORLD_FRAME
         pose.pose.orientation.w = 1.0
         self.twist_pub.publish(_twist(0, REFERENCE_FRAME, 1.0, 0.0))
         self.pose_pub.publish(pose)
+        self.schedule_pub.publish(Header(stamp=to_stamp(0)))
 
     def on_measurement(self, msg: Vector3Stamped) -> None:
         stamp = stamp_ns(msg.header.stamp)
@@ -95,17 +98,22 @@ class FakeController(Node):
 
 
 def _plant(ctx, **overrides) -> PlantSim:
-    values = dict(real_time_factor=50.0, reference_max_age=0.0, startup_timeout=20.0, lockstep_timeout=5.0)
+    values = dict(real_time_factor=50.0, reference_max_age=0.0, startup_timeout=20.0, lockstep_timeout=5.0,
+                  participants=["fake_controller"])
     values.update(overrides)
     return PlantSim(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
 
 
+def _say_go(executor, coordinator: Readiness, participant: str) -> None:
+    """The test probe as the coordinator of the handshake: ``go`` once ``participant`` is matched."""
+    wait_for(lambda: not coordinator.missing([participant]), 10.0, step=_spin(executor),
+             what=f"the readiness of {participant}")
+    coordinator.set_state(GO)
+
+
 def _start(executor, plant: PlantSim, probe: FakeController) -> None:
-    """Feed the reference sample until the plant has left its start-up phase."""
-    def step():
-        probe.publish_reference()
-        executor.spin_once(timeout_sec=0.02)
-    wait_for(lambda: plant._phase != "startup", 20.0, step=step, what="plant start-up")
+    """Spin until the handshake is done and the plant has left its start-up phase."""
+    wait_for(lambda: plant._phase != "startup", 20.0, step=_spin(executor), what="plant start-up")
 
 
 # ------------------------------------------------------------------ parameters
@@ -265,8 +273,10 @@ def test_reference_generator_publishes_the_schedule_exactly(ctx):
     probe.create_subscription(TwistStamped, "reference/twist",
                               lambda m: samples.setdefault(stamp_ns(m.header.stamp), {}).update(twist=m), 100)
     clock = probe.create_publisher(ClockMsg, "/clock", 10)
+    coordinator = Readiness(probe, coordinator=True)  # the probe stands in for the plant
     executor = _executor(ctx, generator, probe)
     try:
+        _say_go(executor, coordinator, "reference_generator")
         wait_for(lambda: 0 in samples and len(samples[0]) == 2, 10.0, step=_spin(executor), what="the t = 0 sample")
         times = [round(k * 0.05 * NS_PER_S) for k in range(1, 13)]
         for t in times:
@@ -481,8 +491,10 @@ def test_controller_answers_an_estimate_with_command_and_schedule(ctx):
     est_pub = probe.create_publisher(PoseWithCovarianceStamped, "selftrig/estimate", 10)
     ref_pub = probe.create_publisher(TwistStamped, "selftrig/reference_measurement", 10)
     clock = probe.create_publisher(ClockMsg, "/clock", 10)
+    coordinator = Readiness(probe, coordinator=True)
     executor = _executor(ctx, controller, probe)
     try:
+        _say_go(executor, coordinator, "trigger_controller")
         wait_for(lambda: schedules == [0], 10.0, step=_spin(executor), what="the initial schedule")
         t = 2 * NS_PER_S
         clock.publish(ClockMsg(clock=to_stamp(t)))

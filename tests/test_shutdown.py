@@ -127,8 +127,7 @@ class NodeSet:
         workdir.mkdir(parents=True, exist_ok=True)
         self.workdir = workdir
         overrides = {
-            "plant_sim": {"duration": duration, "real_time_factor": rate, "wait_for_node": "recorder",
-                          "lockstep_timeout": lockstep_timeout},
+            "plant_sim": {"duration": duration, "real_time_factor": rate, "lockstep_timeout": lockstep_timeout},
             # adp with the tau_max fallback: torch is loaded as in a normal run, and a model that
             # does not load (it is regenerated from time to time) does not stop the test.
             "trigger_controller": {"policy": "adp", "fallback": "tau_max"},

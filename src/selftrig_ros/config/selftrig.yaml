@@ -30,7 +30,8 @@
     nu_half_width: [0.15, 0.15, 0.15]
     reference_noise_half_width: [0.15, 0.15]
     initial_pose: [0.0, -0.5, 0.0] # R1's initial world pose (x, y, theta)
-    wait_for_node: ""              # hold t = 0 until this node is up ('recorder' with selftrig graph --record)
+    # hold t = 0 until these nodes matched every peer (nodes.readiness); the launchers add the recorder
+    participants: ["reference_generator", "particle_filter", "trigger_controller"]
     startup_timeout: 60.0          # wall seconds to wait for the graph at t = 0
     max_age: 5.0
     max_future: 0.05

@@ -117,13 +117,16 @@ class Graph:
     params_file : YAML with one ``/**/<node>`` section per node.
     overrides : ``{node: {parameter: value}}`` applied with ``-p`` after the file.
     nodes : executables to start (plant_sim must be one of them).
+    observers : names of nodes outside the launch that the run must wait for (a test probe, a
+        fault injector): the plant's ``participants`` are every started node and these
+        (nodes.readiness), unless ``overrides`` set them.
     install : colcon install prefix.
     realtime_priority : 0 (normal scheduling) or the SCHED_FIFO priority 1..99 of REALTIME_NODES.
     """
 
     def __init__(self, *, domain_id: int, log_dir: Path, params_file: Path | None = None,
                  overrides: Mapping[str, Mapping[str, Any]] | None = None,
-                 nodes: tuple[str, ...] = GRAPH_NODES, install: Path | None = None,
+                 nodes: tuple[str, ...] = GRAPH_NODES, observers: tuple[str, ...] = (), install: Path | None = None,
                  stop_timeout: float = 10.0, realtime_priority: int = 0) -> None:
         self.install = Path(install or default_install())
         self.params_file = Path(params_file or default_params_file(self.install))
@@ -142,6 +145,8 @@ class Graph:
         self.log_dir = Path(log_dir)
         self.overrides = {name: dict(values) for name, values in (overrides or {}).items()}
         self.nodes = tuple(nodes)
+        self.overrides.setdefault("plant_sim", {}).setdefault(
+            "participants", [n for n in self.nodes if n != "plant_sim"] + list(observers))
         self.stop_timeout = stop_timeout
         self.processes: dict[str, NodeProcess] = {}
         self._started = 0.0
@@ -160,14 +165,23 @@ class Graph:
             command += ["-p", f"{key}:={format_parameter(value)}"]
         return command
 
-    def start(self) -> None:
+    def start(self, delays: Mapping[str, float] | None = None) -> None:
+        """Start every node; with ``delays``, node ``n`` starts ``delays[n]`` wall seconds after
+        the first (in the order of the delays; missing nodes at 0). The readiness handshake makes
+        the run independent of the order (tests/test_graph_startup.py)."""
         if self.realtime_priority and set(REALTIME_NODES) & set(self.nodes):
             check_realtime(self.realtime_priority)
+        delays = dict(delays or {})
+        unknown = sorted(set(delays) - set(self.nodes))
+        if unknown or not all(0.0 <= d < 3600.0 for d in delays.values()):
+            raise LaunchError(f"start delays must be in [0, 3600) s for started nodes, got {delays!r}")
         self.log_dir.mkdir(parents=True, exist_ok=True)
         env = ros_environment(self.domain_id, self.install, self.log_dir)
         commands = {name: self.command(name) for name in self.nodes}  # all missing executables fail first
         self._started = time.monotonic()
-        for name, command in commands.items():
+        for name in sorted(commands, key=lambda n: delays.get(n, 0.0)):
+            command = commands[name]
+            time.sleep(max(self._started + delays.get(name, 0.0) - time.monotonic(), 0.0))
             log_path = self.log_dir / f"{name}.log"
             with open(log_path, "wb") as log:
                 process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
@@ -228,11 +242,13 @@ def check_realtime(priority: int) -> None:
                           "SCHED_FIFO needs CAP_SYS_NICE or an rtprio limit (ulimit -r)")
 
 
-def run_graph(*, domain_id: int, log_dir: Path, timeout: float, **graph_kwargs) -> GraphResult:
-    """Start the graph, wait for the run to end and stop it (also on exceptions)."""
+def run_graph(*, domain_id: int, log_dir: Path, timeout: float, delays: Mapping[str, float] | None = None,
+              **graph_kwargs) -> GraphResult:
+    """Start the graph (``delays`` as in :meth:`Graph.start`), wait for the run to end and stop it
+    (also on exceptions)."""
     graph = Graph(domain_id=domain_id, log_dir=log_dir, **graph_kwargs)
     try:
-        graph.start()
+        graph.start(delays)
         return graph.wait(timeout)
     finally:
         graph.stop()

@@ -93,6 +93,13 @@ TOPICS: dict[str, TopicSpec] = {
         "particle_filter, after each transmission when publish_particles is true (inspection): the first "
         "particles_max particles, position.x = x1, position.y = x2, yaw = x3; weights not carried.",
     ),
+    "selftrig/readiness": TopicSpec(
+        "diagnostic_msgs/msg/DiagnosticStatus", "diagnostic_msgs.msg.DiagnosticStatus",
+        "every node of a run, latched, at start-up (nodes.readiness): name = the node, level OK when "
+        "all its endpoints matched their declared peers, message = what it still waits for, values "
+        "publishes / subscribes / ready_for (space-separated names) and, from plant_sim, state "
+        "(waiting, go, running).",
+    ),
     "/diagnostics": TopicSpec(
         "diagnostic_msgs/msg/DiagnosticArray", "diagnostic_msgs.msg.DiagnosticArray",
         "every node at 1 Hz: counters, latencies, rejects.",
@@ -101,7 +108,7 @@ TOPICS: dict[str, TopicSpec] = {
 
 #: Topics whose publisher is latched (transient-local durability): a late subscriber, e.g. the
 #: recorder, must request transient-local too to receive the last sample.
-LATCHED_TOPICS: frozenset[str] = frozenset({"selftrig/next_transmission"})
+LATCHED_TOPICS: frozenset[str] = frozenset({"selftrig/next_transmission", "selftrig/readiness"})
 
 
 def topic_spec(topic: str) -> TopicSpec:

@@ -82,7 +82,6 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--record {args.record} already exists")
         nodes = ("recorder",) + nodes
         overrides["recorder"] = {"bag_path": str(args.record.resolve()), "use_sim_time": True}
-        plant["wait_for_node"] = "recorder"
     timeout = args.timeout if args.timeout is not None else 60.0 + 3.0 * args.duration / (args.rate or 1.0)
     result = run_graph(domain_id=args.domain_id, log_dir=args.log_dir, timeout=timeout, params_file=args.params,
                        overrides=overrides, nodes=nodes, realtime_priority=args.realtime_priority)

@@ -84,7 +84,8 @@ def param(default: Any, description: str, *, low: float | None = None, high: flo
     Parameters
     ----------
     default : value used when no override is given; its type fixes the ROS parameter type
-        (bool, int, float, str, or a non-empty tuple of floats -> double array).
+        (bool, int, float, str, or a non-empty tuple of floats -> double array, of strings ->
+        string array).
     description : shown by ``ros2 param describe``; say the unit.
     low, high : inclusive range, enforced by rclpy through the descriptor (scalars only).
     read_only : True when changing the value at runtime makes no sense (the default).
@@ -107,7 +108,7 @@ def _descriptor(field: dataclasses.Field) -> ParameterDescriptor:
         description += f" (one of: {', '.join(meta['choices'])})"
     descriptor = ParameterDescriptor(name=field.name, description=description, read_only=meta["read_only"])
     if isinstance(default, tuple):
-        descriptor.type = Parameter.Type.DOUBLE_ARRAY.value
+        descriptor.type = (Parameter.Type.STRING_ARRAY if isinstance(default[0], str) else Parameter.Type.DOUBLE_ARRAY).value
     else:
         descriptor.type = _ROS_TYPES[type(default)].value
     if meta["low"] is not None or meta["high"] is not None:
@@ -135,7 +136,7 @@ def build_config(cls: type, values: dict[str, Any]):
     for field in dataclasses.fields(cls):
         value = values[field.name]
         if isinstance(field.default, tuple):
-            value = tuple(float(v) for v in value)
+            value = tuple((str if isinstance(field.default[0], str) else float)(v) for v in value)
         choices = field.metadata["choices"]
         if choices and value not in choices:
             raise ParameterError(f"parameter {field.name}={value!r} is not one of {', '.join(choices)}")
@@ -447,23 +448,6 @@ class Diagnostics:
 
 
 # ------------------------------------------------------------------------------------ main loop
-
-
-def all_readers_matched(node: Node, publisher, *, at_least: int = 1) -> bool:
-    """True when ``publisher`` has matched every reader discovered on its topic, and at least ``at_least``.
-
-    The graph (``count_subscribers``) learns of a reader before the writer has matched it, and a
-    volatile writer does not deliver to a reader it has not matched yet: a node that starts
-    sending on the graph count alone can lose its first samples to a node that is up already
-    (the filter its first measurement, the recorder the first poses).
-    """
-    return publisher.get_subscription_count() >= max(at_least, node.count_subscribers(publisher.topic_name))
-
-
-def all_writers_matched(node: Node, subscription) -> bool:
-    """The reader-side twin of :func:`all_readers_matched`: ``subscription`` has matched every writer
-    discovered on its topic, and at least one."""
-    return subscription.get_publisher_count() >= max(1, node.count_publishers(subscription.topic_name))
 
 
 def limit_torch_threads() -> None:

@@ -40,6 +40,7 @@ from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, C
                                        ParameterError, param, run_node, to_stamp, topic_qos, twist_values,
                                        yaw_to_quaternion)
 from selftrig_ros.nodes.problem_params import explicit_parameters, node_problem
+from selftrig_ros.nodes.readiness import Readiness
 
 LOST_TOPIC = "selftrig/transmission_lost"
 SCHEDULE_TOPIC = "selftrig/next_transmission"
@@ -104,6 +105,7 @@ class ParticleFilterNode(ConfiguredNode):
         self.create_subscription(TwistStamped, "cmd_vel", self._on_cmd, topic_qos("cmd_vel"))
         self.create_subscription(Header, SCHEDULE_TOPIC, self._on_schedule, topic_qos(SCHEDULE_TOPIC))
         self._retry_timer = None
+        self._readiness = Readiness(self, diagnostics=self.diagnostics)
 
     def check_parameters(self, config: FilterParams) -> None:
         try:

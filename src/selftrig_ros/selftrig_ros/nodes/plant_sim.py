@@ -20,14 +20,13 @@ reference sample, which publishes /clock at t_i so that the generator's sim-time
 
 Start-up handshake
 ------------------
-The clock is held at 0 until (a) a reference sample (reference/pose + reference/twist of the same
-stamp) arrived, (b) every writer of the plant has matched every subscriber the graph shows on
-its topic (nodes.common.all_readers_matched), with at least one on selftrig/measurement and
-selftrig/reference_measurement, and
-(c) the controller published the initial latched schedule (selftrig/next_transmission, stamp 0):
-the controller sends it once its own inputs and outputs are matched, and (d) with
-``wait_for_node`` set, a node of that name (the recorder, a test probe) has subscriptions. ``startup_timeout`` (wall)
-bounds the wait; expiry is a start-up error (exit 1). The first transmission is at t = 0.
+The plant coordinates the readiness handshake (nodes.readiness): it holds the clock at 0 until
+every node named in ``participants`` (the graph nodes, plus the recorder or an observer when
+there is one) has declared its endpoints and matched every peer that reads or writes its topics.
+It then says ``go``; the reference generator publishes its t = 0 sample and the controller its
+initial latched schedule (selftrig/next_transmission, stamp 0), and sim time starts when the
+plant has both. ``startup_timeout`` (wall) bounds the whole wait; expiry is a start-up error
+(exit 1) naming what is missing. The first transmission is at t = 0.
 
 Transmissions and lockstep
 --------------------------
@@ -74,12 +73,15 @@ from std_msgs.msg import Header
 from selftrig_ros.core.config import NoiseModel
 from selftrig_ros.core.model import advance_pose, tracking_error
 from selftrig_ros.core.sensor import Sensor
+from selftrig_ros.nodes.readiness import GO, RUNNING, WAITING, Readiness
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, ConfiguredNode,
-                                       MessageGate, ParameterError, RunComplete, all_readers_matched, param,
+                                       MessageGate, ParameterError, RunComplete, param,
                                        pose_values, quaternion_to_yaw, run_node, stamp_ns, to_stamp, topic_qos,
                                        twist_values, wait_for_all_acked, yaw_to_quaternion)
 
 LOST_TOPIC = "selftrig/transmission_lost"
+#: Wall period of the start-up check [s] (the handshake's own evaluation runs every 0.05 s).
+STARTUP_PERIOD = 0.01
 TRUE_ERROR_TOPIC = "selftrig/true_error"
 
 
@@ -107,7 +109,9 @@ class PlantParams:
     nu_half_width: tuple = param((0.15, 0.15, 0.15), "half widths of the measurement noise nu [m, m, rad]")
     reference_noise_half_width: tuple = param((0.15, 0.15), "half widths of the w_hat_p noise [m/s, rad/s]")
     initial_pose: tuple = param((0.0, -0.5, 0.0), "R1's initial world pose (x [m], y [m], theta [rad])")
-    wait_for_node: str = param("", "also hold t = 0 until a node of this name (e.g. 'recorder') has subscriptions")
+    participants: tuple = param(("reference_generator", "particle_filter", "trigger_controller"),
+                                "nodes (names in the plant's namespace, or fully qualified) whose readiness the "
+                                "start waits for; add 'recorder' or an observer when there is one")
     startup_timeout: float = param(60.0, "wall seconds to wait for the graph at t = 0", low=0.1, high=3600.0)
     max_age: float = param(5.0, "reject received stamps older than this [sim s] (0: no check)", low=0.0, high=1e6)
     max_future: float = param(0.05, "reject received stamps ahead of sim time by more than this [s]",
@@ -174,6 +178,7 @@ class PlantSim(ConfiguredNode):
         self._pose_step_ns = round(NS_PER_S / cfg.pose_rate)
         self._timer = self.create_timer(cfg.tick_period, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diagnostics.set_status("phase", self._phase)
+        self._readiness = Readiness(self, diagnostics=self.diagnostics, coordinator=True)
 
     # ------------------------------------------------------------------ parameters
 
@@ -285,42 +290,37 @@ class PlantSim(ConfiguredNode):
         if self._phase == "running":
             wall = (self._next_event_ns() - self.t_ns) / (cfg.real_time_factor * NS_PER_S)
         elif self._phase == "startup":
-            wall = cfg.tick_period
+            wall = STARTUP_PERIOD
         else:
             wall = self._phase_deadline - time.monotonic()
         self._timer.timer_period_ns = round(min(max(wall, cfg.tick_period), cfg.max_step) * NS_PER_S)
         self._timer.reset()
 
     def _startup(self) -> None:
+        readiness = self._readiness
         missing = []
-        if self._reference is None:
-            missing.append("a reference sample")
-        for publisher in (self._meas_pub, self._ref_meas_pub, self._clock_pub, self._robot_pub, self._lost_pub,
-                          self._truth_pub):
-            required = 1 if publisher in (self._meas_pub, self._ref_meas_pub) else 0
-            if not all_readers_matched(self, publisher, at_least=required):
-                missing.append(f"matched subscribers of {publisher.topic_name}")
-        if self.config.wait_for_node and not self._node_subscribed(self.config.wait_for_node):
-            missing.append(f"node {self.config.wait_for_node!r}")
-        if not self._startup_schedule:
-            missing.append("the controller's initial schedule (selftrig/next_transmission, stamp 0)")
-        self._clock_pub.publish(ClockMsg(clock=to_stamp(0)))  # every tick: nodes that join late see t = 0
-        if not missing:
-            self.get_logger().info("graph ready: starting sim time")
-            self._set_phase("running")
-            self._publish_robot_pose()
-            self._transmission_due()
-            return
+        if readiness.state == WAITING:
+            missing = readiness.missing(self.config.participants)
+            if not missing:
+                self.get_logger().info(f"every participant matched ({', '.join(self.config.participants)}): go")
+                readiness.set_state(GO)
+        if readiness.state == GO:
+            if self._reference is None:
+                missing.append("the reference sample at t = 0")
+            if not self._startup_schedule:
+                missing.append("the controller's initial schedule (selftrig/next_transmission, stamp 0)")
+            if not missing:
+                self.get_logger().info("graph ready: starting sim time")
+                readiness.set_state(RUNNING)
+                self._set_phase("running")
+                self._publish_clock()
+                self._publish_robot_pose()
+                self._transmission_due()
+                return
         self.diagnostics.set_status("waiting_for", "; ".join(missing))
         if time.monotonic() > self._phase_deadline:
             raise ParameterError(f"start-up timed out after {self.config.startup_timeout:g} s waiting for "
                                  + "; ".join(missing))
-
-    def _node_subscribed(self, name: str) -> bool:
-        for node_name, namespace in self.get_node_names_and_namespaces():
-            if node_name == name and self.get_subscriber_names_and_types_by_node(node_name, namespace):
-                return True
-        return False
 
     def _set_phase(self, phase: str) -> None:
         self._phase = phase

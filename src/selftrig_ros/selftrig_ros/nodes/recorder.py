@@ -34,6 +34,7 @@ from rclpy.parameter import Parameter
 from selftrig_ros.bagio import BagWriter, is_storable_type
 from selftrig_ros.core.errors import ConfigError, SelftrigError
 from selftrig_ros.nodes.common import init_without_signal_handlers, shutdown, spin_until_stopped, topic_qos
+from selftrig_ros.nodes.readiness import Readiness
 from selftrig_ros.topics import TOPICS, message_class, topic_spec, type_name_to_class_path
 
 NODE_NAME = "recorder"
@@ -124,6 +125,8 @@ class RecorderNode(Node):
         except (SelftrigError, ValueError):
             self.destroy_node()
             raise
+        # Last: the declaration lists every subscription (nodes.readiness).
+        self._readiness = Readiness(self)
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         self.get_logger().info(f"recording {len(self.config.topics)} topics into {self.config.bag_path}")

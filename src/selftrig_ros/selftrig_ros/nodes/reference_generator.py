@@ -3,9 +3,9 @@
 Publishes ``reference/pose`` (PoseStamped, frame ``odom``: R2's exact pose) and
 ``reference/twist`` (TwistStamped, frame ``reference_link``: the true, disturbed w_p, linear.x =
 v_r, angular.z = w_r) with the same stamp, at ``rate`` Hz of sim time (use_sim_time). The stamp
-is the sim time at which the timer fired and the pose is exact at that stamp. Until the sim clock
-starts, the t = 0 sample is re-published every 0.5 s (wall), so that the plant receives it
-whenever it joins (the plant holds the clock at 0 until it has one).
+is the grid instant k / ``rate`` and the pose is exact at that stamp. The t = 0 sample is
+published when the plant says ``go`` in the readiness handshake (nodes.readiness), i.e. when
+every reader of the reference has matched; the plant holds the clock at 0 until it has it.
 """
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
 
 from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, WORLD_FRAME, ConfiguredNode, ParameterError,
                                        param, run_node, to_stamp, topic_qos, yaw_to_quaternion)
+from selftrig_ros.nodes.readiness import Readiness
 
 _CASE = ReferenceSchedule.case_study()
 
@@ -66,20 +66,13 @@ class ReferenceGenerator(ConfiguredNode):
         self._period_ns = round(NS_PER_S / self.config.rate)
         self._next_sample = 1  # index k of the next grid sample k * period to publish (0 is the initial one)
         self._timer = self.create_timer(1.0 / self.config.rate, self._publish_now)
-        self._startup_timer = self.create_timer(0.5, self._publish_initial, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._publish_initial()
+        self._readiness = Readiness(self, diagnostics=self.diagnostics, on_go=lambda: self.publish_sample(0))
 
     def check_parameters(self, config: ReferenceParams) -> None:
         try:
             config.trajectory()
         except ValueError as exc:
             raise ParameterError(f"invalid reference schedule: {exc}") from exc
-
-    def _publish_initial(self) -> None:
-        if self.get_clock().now().nanoseconds > 0:
-            self._startup_timer.cancel()
-            return
-        self.publish_sample(0)
 
     def _publish_now(self) -> None:
         """Publish every sample of the sim-time grid k * period up to now, each stamped with its instant.

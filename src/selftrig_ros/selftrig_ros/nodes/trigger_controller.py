@@ -5,12 +5,9 @@ k1, k2, k3, tau_min, e_w_half_width, nu_half_width, tau_max, tau_max_value must 
 (nodes.problem_params). Then the node builds the tau_max provider the problem names and the
 policy from ONE factory call (:func:`build_policy`). ``policy:=adp`` with a missing or unreadable model file fails fast
 (exit 1) unless ``fallback:=tau_max``; then the node runs the tau_max policy and /diagnostics
-says so at level WARN (``status/policy``, ``status/fallback_reason``). Once its inputs
-(selftrig/estimate, selftrig/reference_measurement) and outputs (cmd_vel,
-selftrig/next_transmission) have matched every endpoint the graph shows on their topics (at
-least one; nodes.common.all_writers_matched / all_readers_matched), it publishes the initial
-latched schedule (stamp 0):
-the plant's start signal.
+says so at level WARN (``status/policy``, ``status/fallback_reason``). When the plant says
+``go`` in the readiness handshake (nodes.readiness: every endpoint of the run has matched), it
+publishes the initial latched schedule (stamp 0), which the plant waits for before sim time starts.
 
 Per transmission t_i: the estimate (stamp t_i) is paired with the reference measurement of the
 same stamp (or with the last one when selftrig/transmission_lost reports t_i lost); the node
@@ -30,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped, TwistStamped, Vector3Stamped
-from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
 from std_msgs.msg import Header
 
@@ -38,9 +34,10 @@ from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ModelFileError
 from selftrig_ros.core.policies import held_input, make_policy
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, ConfiguredNode, MessageGate,
-                                       ParameterError, all_readers_matched, all_writers_matched, param,
+                                       ParameterError, param,
                                        pose_values, quaternion_to_yaw, run_node, to_stamp, topic_qos, twist_values)
 from selftrig_ros.nodes.problem_params import explicit_parameters, node_problem
+from selftrig_ros.nodes.readiness import Readiness
 
 LOST_TOPIC = "selftrig/transmission_lost"
 _CHECKED = "; when given it must agree with the problem (else the node refuses to start)"
@@ -161,14 +158,12 @@ class TriggerController(ConfiguredNode):
         self._tau_pub = self.create_publisher(Vector3Stamped, "selftrig/tau", topic_qos("selftrig/tau"))
         self._schedule_pub = self.create_publisher(Header, "selftrig/next_transmission",
                                                    topic_qos("selftrig/next_transmission"))
-        self._inputs = (
-            self.create_subscription(PoseWithCovarianceStamped, "selftrig/estimate", self._on_estimate,
-                                     topic_qos("selftrig/estimate")),
-            self.create_subscription(TwistStamped, "selftrig/reference_measurement", self._on_reference,
-                                     topic_qos("selftrig/reference_measurement")))
+        self.create_subscription(PoseWithCovarianceStamped, "selftrig/estimate", self._on_estimate,
+                                 topic_qos("selftrig/estimate"))
+        self.create_subscription(TwistStamped, "selftrig/reference_measurement", self._on_reference,
+                                 topic_qos("selftrig/reference_measurement"))
         self.create_subscription(Header, LOST_TOPIC, self._on_lost, topic_qos(LOST_TOPIC))
-        self._ready_timer = self.create_timer(0.05, self._announce_when_ready,
-                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._readiness = Readiness(self, diagnostics=self.diagnostics, on_go=self._publish_initial_schedule)
 
     def check_parameters(self, config: ControllerParams) -> None:
         try:
@@ -206,14 +201,10 @@ class TriggerController(ConfiguredNode):
         self._last_w_hat: np.ndarray | None = None
         self._last_decided = -1
 
-    def _announce_when_ready(self) -> None:
-        ready = (all(all_writers_matched(self, subscription) for subscription in self._inputs)
-                 and all_readers_matched(self, self._cmd_pub) and all_readers_matched(self, self._schedule_pub))
-        if ready:
-            self._ready_timer.cancel()
-            self._schedule_pub.publish(Header(stamp=to_stamp(0), frame_id=""))
-            self.diagnostics.published("selftrig/next_transmission")
-            self.get_logger().info("inputs and outputs matched: initial schedule (t = 0) published")
+    def _publish_initial_schedule(self) -> None:
+        self._schedule_pub.publish(Header(stamp=to_stamp(0), frame_id=""))
+        self.diagnostics.published("selftrig/next_transmission")
+        self.get_logger().info("go: initial schedule (t = 0) published")
 
     # ------------------------------------------------------------------ subscriptions
 

@@ -1,0 +1,103 @@
+"""Flake budget: run graph tests N times in a row, optionally beside a CPU hog, and count per test.
+
+A flaky test is a bug in the product or in the test; this script measures how often each test
+fails instead of hoping. Each round is one ``pytest`` process (a fresh interpreter, as in CI)
+writing a JUnit XML report; the hog is ``--hog K`` busy-looping processes (K = 1 takes one of the
+two cores of the reference machine) that run for the whole campaign.
+
+    .venv/bin/python benchmarks/flake.py --runs 50 --hog 1 tests/test_graph.py tests/test_graph_startup.py
+    make flake RUNS=50 HOG=1
+
+Writes ``--out`` (default build/flake.json): per test, passes / failures / skips and the first
+line of each failure; the exit code is 1 when any test failed in any round.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ElementTree
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_TESTS = ("tests/test_graph.py", "tests/test_graph_startup.py")
+
+
+def _busy_loop() -> None:
+    while True:
+        pass
+
+
+def _round(tests: list[str], report: Path, extra: list[str]) -> dict[str, tuple[str, str]]:
+    """One pytest process; {test id: (outcome, first line of the failure)}."""
+    command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--junitxml={report}", *extra, *tests]
+    subprocess.run(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False)
+    outcomes: dict[str, tuple[str, str]] = {}
+    if not report.exists():
+        return {"<pytest did not write a report>": ("failed", "no JUnit XML")}
+    for case in ElementTree.parse(report).getroot().iter("testcase"):
+        test_id = f"{case.get('classname')}::{case.get('name')}"
+        failure = case.find("failure")
+        if failure is None:
+            failure = case.find("error")
+        if failure is not None:
+            outcomes[test_id] = ("failed", (failure.get("message") or "").splitlines()[0][:300] if failure.get("message")
+                                 else "")
+        elif case.find("skipped") is not None:
+            outcomes[test_id] = ("skipped", "")
+        else:
+            outcomes[test_id] = ("passed", "")
+    return outcomes
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("tests", nargs="*", default=list(DEFAULT_TESTS), help="pytest paths or node ids")
+    parser.add_argument("--runs", type=int, default=10, help="rounds (each a fresh pytest process)")
+    parser.add_argument("--hog", type=int, default=0, help="busy-looping processes beside the tests")
+    parser.add_argument("--pytest-args", default="", help="extra pytest arguments, e.g. '-m \"not faults_long\"'")
+    parser.add_argument("--out", type=Path, default=REPO / "build" / "flake.json")
+    args = parser.parse_args(argv)
+    if args.runs < 1:
+        parser.error(f"--runs must be >= 1, got {args.runs}")
+    if not 0 <= args.hog <= 64:
+        parser.error(f"--hog must lie in [0, 64], got {args.hog}")
+    hogs = [multiprocessing.Process(target=_busy_loop, daemon=True) for _ in range(args.hog)]
+    for hog in hogs:
+        hog.start()
+    counts: dict[str, dict] = {}
+    started = time.monotonic()
+    try:
+        for index in range(args.runs):
+            report = args.out.parent / f"flake_round_{os.getpid()}_{index}.xml"
+            report.parent.mkdir(parents=True, exist_ok=True)
+            outcomes = _round(args.tests, report, args.pytest_args.split())
+            report.unlink(missing_ok=True)
+            for test_id, (outcome, detail) in outcomes.items():
+                entry = counts.setdefault(test_id, {"passed": 0, "failed": 0, "skipped": 0, "failures": []})
+                entry[outcome] += 1
+                if outcome == "failed":
+                    entry["failures"].append(f"round {index + 1}: {detail}")
+            failed = sorted(t for t, (o, _d) in outcomes.items() if o == "failed")
+            print(f"round {index + 1}/{args.runs}: {len(outcomes) - len(failed)} ok, failed: {failed or 'none'}",
+                  flush=True)
+    finally:
+        for hog in hogs:
+            hog.terminate()
+    result = {"tests": args.tests, "runs": args.runs, "hog_processes": args.hog, "cpu_count": os.cpu_count(),
+              "wall_s": time.monotonic() - started, "per_test": counts,
+              "all_green": all(entry["failed"] == 0 for entry in counts.values())}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    for test_id, entry in sorted(counts.items()):
+        print(f"{entry['passed']:3d} passed {entry['failed']:3d} failed {entry['skipped']:3d} skipped  {test_id}")
+    return 0 if result["all_green"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
