@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Regenerate models/tau_max_lmi.npz and its card tau_max_lmi.json (DESIGN 1.5, ``lmi`` provider).
+"""Regenerate models/tau_max_lmi.npz and its card tau_max_lmi.json (docs/design.md 1.5, ``lmi`` provider).
 
 For every node of a grid of transmitted reference velocities w_hat over the Domain box, find by
 bisection the largest T for which one P (I <= P <= t I, t minimised) satisfies

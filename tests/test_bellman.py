@@ -100,7 +100,7 @@ def test_per_transmission_sampling_cost_shifts_value_by_a_constant_and_not_tau()
 
 
 def test_per_transmission_form_postpones_cost_for_free_so_tau_collapses_to_tau_min():
-    """Why SMDP is the default (DESIGN 1.1): with per-transmission discounting, sampling more
+    """Why SMDP is the default (docs/design.md 1.1): with per-transmission discounting, sampling more
     often discounts the future faster per second: the always-tau_min policy improves on itself."""
     rng = np.random.default_rng(4)
     x, w_hat = random_states(rng, 200, spread=1.0)

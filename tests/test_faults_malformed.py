@@ -123,7 +123,8 @@ def test_particle_filter_rejects_every_defect_and_keeps_filtering():
 
     topics = ["selftrig/measurement", "selftrig/reference_measurement", "selftrig/transmission_lost", "cmd_vel"]
     with private_context(DOMAIN_FILTER) as ctx:
-        pf = ParticleFilterNode(context=ctx, parameter_overrides=[Parameter("n_particles", value=200),
+        pf = ParticleFilterNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
+                                                                  Parameter("n_particles", value=200),
                                                                   Parameter("command_wait", value=0.0)])
         injector = Injector(ctx, topics)
         injector.listen("selftrig/estimate")
@@ -163,7 +164,7 @@ def test_trigger_controller_rejects_every_defect_and_keeps_deciding():
 
     topics = ["selftrig/estimate", "selftrig/reference_measurement", "selftrig/transmission_lost"]
     with private_context(DOMAIN_CONTROLLER) as ctx:
-        controller = TriggerController(context=ctx, parameter_overrides=[
+        controller = TriggerController(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
             Parameter("policy", value="tau_max"), Parameter("problem_set", value="tau_max=constant:0.25")])
         injector = Injector(ctx, topics)
         injector.listen("cmd_vel")

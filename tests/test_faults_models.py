@@ -173,7 +173,7 @@ def test_fallback_mode_runs_without_a_network_and_says_so_on_diagnostics(models)
 
     path, marker = models["malicious_torch"]
     with private_context(DOMAIN_ID) as ctx:
-        controller = TriggerController(context=ctx, parameter_overrides=[
+        controller = TriggerController(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
             Parameter("model_path", value=str(path)), Parameter("fallback", value="tau_max"),
             Parameter("problem_set", value=f"tau_max=constant:{TAU_MAX}")])
         probe = rclpy.create_node("diagnostics_probe", context=ctx)

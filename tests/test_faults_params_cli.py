@@ -47,7 +47,8 @@ def _factory(path: str):
 
 
 def _base(node: str) -> list[Parameter]:
-    return list(CONTROLLER_BASE) if node == "trigger_controller" else []
+    sim_time = [] if node == "plant_sim" else [Parameter("use_sim_time", value=True)]
+    return sim_time + (list(CONTROLLER_BASE) if node == "trigger_controller" else [])
 
 
 @pytest.mark.parametrize("node", sorted(NODES))

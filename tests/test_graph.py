@@ -159,7 +159,9 @@ def test_a_runtime_policy_change_changes_the_schedule_from_the_next_transmission
 
     def switch(probe: Probe) -> None:
         # The client is made at once, so its discovery of the service is not on the clock of the switch.
-        client = request.setdefault("client", AsyncParameterClient(probe, "trigger_controller"))
+        if "client" not in request:
+            request["client"] = AsyncParameterClient(probe, "trigger_controller")
+        client = request["client"]
         if ("future" in request or not client.services_are_ready()
                 or max(probe.stamps.get("selftrig/measurement", [0])) < switch_at):
             return
@@ -180,7 +182,7 @@ def test_a_runtime_policy_change_changes_the_schedule_from_the_next_transmission
     # here: make bench), the new period at every transmission.
     changed = np.flatnonzero(~np.isclose(intervals, 0.3, atol=1e-6))
     assert changed.size, "the schedule never changed"
-    assert transmissions[changed[0]] >= request["sent_after"]
+    assert transmissions[changed[0]] >= request["sent_after"], (intervals, request["sent_after"])
     assert np.allclose(intervals[:changed[0]], 0.3, atol=1e-6), intervals[:changed[0]]
     assert np.allclose(intervals[changed[0]:], 0.1, atol=1e-6), intervals[changed[0]:]
 
@@ -243,7 +245,7 @@ def _node_process(name: str, tmp_path, *params: str):
 def test_node_exits_0_on_sigterm(tmp_path):
     import signal
 
-    process = _node_process("reference_generator", tmp_path)
+    process = _node_process("reference_generator", tmp_path, "use_sim_time:=true")
     try:
         with private_context(DOMAIN_ID + 1) as ctx:
             probe = Node("sigterm_probe", context=ctx)

@@ -133,6 +133,23 @@ def test_invalid_parameters_are_rejected_at_start_with_reasons(ctx):
             Parameter("schedule_starts", value=[1.0, 2.0, 3.0])])
 
 
+def test_use_sim_time_is_an_ordinary_parameter_fixed_for_the_run(ctx):
+    from selftrig_ros.nodes.trigger_controller import TriggerController
+
+    with pytest.raises(ParameterError, match="use_sim_time=true: plant_sim owns sim time"):
+        PlantSim(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True)])
+    controller = TriggerController(context=ctx, parameter_overrides=[
+        Parameter("use_sim_time", value=False), Parameter("policy", value="tau_max"),
+        Parameter("problem_set", value="tau_max=constant:0.25")])
+    try:
+        assert not controller.get_clock().ros_time_is_active, "use_sim_time false was overridden"
+        result = controller.set_parameters([Parameter("use_sim_time", value=True)])[0]
+        assert not result.successful and "cannot change at runtime" in result.reason
+        assert not controller.get_clock().ros_time_is_active
+    finally:
+        controller.destroy_node()
+
+
 def test_invalid_parameters_are_rejected_at_runtime_and_valid_ones_applied(ctx):
     plant = _plant(ctx)
     try:
@@ -264,7 +281,8 @@ def test_plant_rejects_and_counts_malformed_messages_without_crashing(ctx):
 
 def test_reference_generator_publishes_the_schedule_exactly(ctx):
     overrides = [Parameter("schedule_starts", value=[0.0, 0.3]), Parameter("schedule_v", value=[1.0, 2.0]),
-                 Parameter("schedule_w", value=[0.5, -0.5]), Parameter("seed", value=11), Parameter("rate", value=20.0)]
+                 Parameter("schedule_w", value=[0.5, -0.5]), Parameter("seed", value=11), Parameter("rate", value=20.0),
+                 Parameter("use_sim_time", value=True)]
     generator = ReferenceGenerator(context=ctx, parameter_overrides=overrides)
     probe = Node("reference_probe", context=ctx)
     samples: dict[int, dict] = {}
@@ -310,7 +328,8 @@ def test_particle_filter_rejects_malformed_measurements_and_filters_valid_ones(c
 
     from selftrig_ros.nodes.particle_filter import ParticleFilterNode
 
-    pf = ParticleFilterNode(context=ctx, parameter_overrides=[Parameter("n_particles", value=200)])
+    pf = ParticleFilterNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
+                                                              Parameter("n_particles", value=200)])
     probe = Node("pf_probe", context=ctx)
     estimates = []
     probe.create_subscription(PoseWithCovarianceStamped, "selftrig/estimate", estimates.append, 10)
@@ -387,7 +406,8 @@ def filter_and_probe(ctx):
     """A particle_filter (200 particles, command_wait 0.3 s) and its FilterProbe, matched, with a spin step."""
     from selftrig_ros.nodes.particle_filter import ParticleFilterNode
 
-    pf = ParticleFilterNode(context=ctx, parameter_overrides=[Parameter("n_particles", value=200),
+    pf = ParticleFilterNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
+                                                              Parameter("n_particles", value=200),
                                                               Parameter("command_wait", value=0.3)])
     probe = FilterProbe(ctx)
     executor = _executor(ctx, pf, probe)
@@ -481,7 +501,7 @@ def test_controller_answers_an_estimate_with_command_and_schedule(ctx):
 
     from selftrig_ros.nodes.trigger_controller import TriggerController
 
-    controller = TriggerController(context=ctx, parameter_overrides=[
+    controller = TriggerController(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
         Parameter("policy", value="tau_max"), Parameter("problem_set", value="tau_max=constant:0.25")])
     probe = Node("controller_probe", context=ctx)
     commands, schedules = [], []
@@ -542,7 +562,7 @@ def test_controller_takes_sampling_cost_and_policy_changes_at_runtime(ctx, tmp_p
 
     problem = load_problem("tradeoff", ["tau_max=constant:0.25"])
     model = _conditioned_network(tmp_path, problem)
-    controller = TriggerController(context=ctx, parameter_overrides=[
+    controller = TriggerController(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
         Parameter("problem", value="tradeoff"), Parameter("problem_set", value="tau_max=constant:0.25"),
         Parameter("model_path", value=str(model))])
     try:
@@ -591,7 +611,9 @@ def test_params_yaml_matches_the_node_parameters_and_launch_file_compiles():
     sections = yaml.safe_load((package / "config" / "selftrig.yaml").read_text())
     for node, params in (("plant_sim", PlantParams), ("reference_generator", ReferenceParams),
                          ("particle_filter", FilterParams), ("trigger_controller", ControllerParams)):
-        values = sections[f"/**/{node}"]["ros__parameters"]
+        values = dict(sections[f"/**/{node}"]["ros__parameters"])
+        # rclpy's own parameter: sim time everywhere but in the plant, which owns it.
+        assert values.pop("use_sim_time", False) is (node != "plant_sim"), node
         fields = {f.name: f for f in dataclasses.fields(params)}
         # Nodes with a `problem` parameter take those fields from the problem: the file leaves them out.
         checked = set(NODE_PARAMETERS) & set(fields) if "problem" in fields else set()

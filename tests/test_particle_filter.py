@@ -321,7 +321,7 @@ def test_positions_on_a_cumulative_boundary_select_like_filterpy(monkeypatch, we
 def test_weights_summing_below_one_never_index_out_of_range(monkeypatch):
     weights = np.full(1000, (1.0 - 1e-9) / 1000)
     largest_draw = np.nextafter(1.0, 0.0)
-    # filterpy walks past the end on this input (DESIGN 4) ...
+    # filterpy walks past the end on this input (docs/design.md 4) ...
     monkeypatch.setattr(fp_resampling, "random", lambda *size: np.full(size, largest_draw) if size else largest_draw)
     with pytest.raises(IndexError):
         fp_resampling.systematic_resample(weights)

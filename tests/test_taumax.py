@@ -1,4 +1,4 @@
-"""tau_max providers (DESIGN 1.5): linearisation, MATI formula, shipped LMI certificates, lookup.
+"""tau_max providers (docs/design.md 1.5): linearisation, MATI formula, shipped LMI certificates, lookup.
 
 The shipped certificates are re-verified with numpy/scipy only (no cvxpy).
 """

@@ -1,7 +1,8 @@
 # Parameters of every selftrig_ros node (the paper's case study). One section per node; the
 # `/**/` prefix matches the node in any namespace. Floats keep their decimal point: ROS
 # parameters are typed and 50 (integer) is not accepted for a double parameter.
-# Sim-time node clocks (use_sim_time) are set by the nodes themselves: plant_sim owns /clock.
+# use_sim_time is an ordinary parameter: true here for every node but plant_sim, which owns sim
+# time (it publishes /clock and refuses use_sim_time true). It cannot change at runtime.
 #
 # The control problem (gains, cost, noise, domain, tau_min, tau_max) is NOT spelled out here:
 # particle_filter and trigger_controller load it from their `problem` parameter (a preset of
@@ -38,6 +39,7 @@
 
 /**/reference_generator:
   ros__parameters:
+    use_sim_time: true
     rate: 50.0                     # [Hz sim]
     schedule_starts: [0.0, 1.83, 8.8]
     schedule_v: [1.0, 0.6, 2.0]
@@ -50,6 +52,7 @@
 
 /**/particle_filter:
   ros__parameters:
+    use_sim_time: true
     problem: paper                 # preset (paper | tradeoff) or problem YAML path
     problem_set: ""                # e.g. "noise.nu_half_width=[0.1, 0.1, 0.1]"
     n_particles: 1000
@@ -67,6 +70,7 @@
 
 /**/trigger_controller:
   ros__parameters:
+    use_sim_time: true
     problem: paper                 # preset (paper | tradeoff) or problem YAML path; tau_max is part of it
     problem_set: ""                # e.g. "tau_max=constant:0.3; cost.sampling_cost=5"
     policy: adp                    # adp | tau_max | periodic | event (runtime: ros2 param set)
@@ -80,4 +84,5 @@
     max_future: 0.05
 
 /**/recorder:
-  ros__parameters: {}              # filled by the recorder section (bag_path, topics, ...)
+  ros__parameters:
+    use_sim_time: true             # log times in sim time; bag_path (and topics) come from the launcher

@@ -1,4 +1,4 @@
-"""The topic contract (DESIGN.md section 3) as data: the single source of truth for names and types.
+"""The topic contract (docs/design.md section 3) as data: the single source of truth for names and types.
 
 Every node, the recorder and the inspection CLI import :data:`TOPICS` instead of spelling topic
 names or message types themselves. Names are relative (resolved in the node's namespace) except

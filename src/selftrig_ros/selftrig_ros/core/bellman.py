@@ -1,4 +1,4 @@
-"""The SMDP Bellman operator of optimal self-triggering (DESIGN 1.1, 1.4; paper eqs. 9-10).
+"""The SMDP Bellman operator of optimal self-triggering (docs/design.md 1.1, 1.4; paper eqs. 9-10).
 
     (M V)(x, w_hat) = min_{tau in [tau_min, tau_max(w_hat)]} Q(x, w_hat, tau)
 

@@ -1,4 +1,4 @@
-"""Frozen configuration of the control problem (DESIGN.md section 1).
+"""Frozen configuration of the control problem (docs/design.md section 1).
 
 Every block is a frozen dataclass with keyword-only construction, validated in
 ``__post_init__``; :func:`from_mapping` builds one from a plain mapping (YAML, JSON, ROS
@@ -49,7 +49,7 @@ class Gains:
 
 @dataclass(frozen=True, kw_only=True)
 class CostParams:
-    """Stage cost weights and discounting (DESIGN 1.1).
+    """Stage cost weights and discounting (docs/design.md 1.1).
 
     ``q`` and ``r`` are the diagonals of Q (3) and R (2). ``gamma`` is the discount per second
     in the default ``discounting="smdp"``; with ``discounting="per_transmission"`` it is the
@@ -98,7 +98,7 @@ class NoiseModel:
 
 @dataclass(frozen=True, kw_only=True)
 class Domain:
-    """Training and evaluation domain C_x x reference box (DESIGN 1.2).
+    """Training and evaluation domain C_x x reference box (docs/design.md 1.2).
 
     x1, x2 in [-x_half_width, x_half_width]; x3 in (-pi, pi] (always wrapped). The reference
     box holds the *transmitted* reference velocities w_hat_p = (v_r, w_r); it contains the

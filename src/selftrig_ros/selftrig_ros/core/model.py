@@ -1,4 +1,4 @@
-"""Unicycle tracking model of the case study (paper eqs. 16-18, DESIGN 1.3).
+"""Unicycle tracking model of the case study (paper eqs. 16-18, docs/design.md 1.3).
 
 State
 -----
@@ -116,7 +116,7 @@ def arc_displacement(heading: np.ndarray, velocity: np.ndarray, t: np.ndarray) -
 
 
 def flow(x: np.ndarray, u: np.ndarray, w_true: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Exact tracking-error flow under zero-order hold (DESIGN 1.3).
+    """Exact tracking-error flow under zero-order hold (docs/design.md 1.3).
 
     Both robots move on circular arcs over the interval, so, with R1 at the origin of its
     initial body frame, R2 at (x1, x2) with heading x3,

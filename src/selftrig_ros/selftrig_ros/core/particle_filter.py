@@ -4,7 +4,7 @@ Model
 -----
 State x = (x1 [m], x2 [m], x3 [rad]), x3 wrapped to (-pi, pi]. Between transmissions the input
 u = (v, w) is held and the reference velocity is w_true = w_hat - e_w with e_w ~ U(e_w box),
-constant over one interval (DESIGN 1.3); the transition is the exact flow of core.model. At a
+constant over one interval (docs/design.md 1.3); the transition is the exact flow of core.model. At a
 transmission the controller receives y_hat = x + nu, nu ~ U([-b, b]^3), the x3 residual wrapped.
 
 Choices (each documented where it is made)
@@ -20,7 +20,7 @@ Choices (each documented where it is made)
   weighted posterior and :meth:`ParticleFilter.estimate` equals what the update returned.
   Systematic / stratified resampling is filterpy's algorithm (``filterpy.monte_carlo``) in a
   vectorised form that draws from the injected Generator and tolerates weights that do not sum
-  to 1 (filterpy's loop indexes past the end then, DESIGN 4). Tests check index equality with
+  to 1 (filterpy's loop indexes past the end then, docs/design.md 4). Tests check index equality with
   filterpy on the same uniforms.
 * Roughening after each resampling (Gordon, Salmond & Smith 1993, "Novel approach to
   nonlinear/non-Gaussian Bayesian state estimation", Sec. 4): add N(0, sigma_j^2) per axis with

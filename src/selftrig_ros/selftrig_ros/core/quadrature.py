@@ -1,4 +1,4 @@
-"""Quadrature over the e_w box and batched bounded minimisation over tau (DESIGN 1.4)."""
+"""Quadrature over the e_w box and batched bounded minimisation over tau (docs/design.md 1.4)."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
     J = integral_{t_0}^{T} d(t) (x'Qx + u'Ru) dt + sum_i S d(t_i)
 
-with the discount d(t) = gamma^(t - t_0) per second (``discounting="smdp"``, DESIGN 1.1) or
+with the discount d(t) = gamma^(t - t_0) per second (``discounting="smdp"``, docs/design.md 1.1) or
 d(t) = gamma^(i(t)) per transmission (``"per_transmission"``, eq. (5)), where i(t) is the index of
 the interval containing t (0 before the second transmission). The integral is the trapezoid rule
 on the given samples; u is whatever the caller holds at each sample (zero-order hold).

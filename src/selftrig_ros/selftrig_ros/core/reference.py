@@ -2,7 +2,7 @@
 
 The nominal reference input w_p(t) is a piecewise-constant schedule (the paper's case study by
 default). The true input is perturbed by a seeded disturbance, piecewise constant over
-``disturbance_period`` seconds, uniform in a box of ``disturbance_half_width`` (DESIGN 3.1: sized
+``disturbance_period`` seconds, uniform in a box of ``disturbance_half_width`` (docs/design.md 3.1: sized
 so that e_w = w_hat_p - w_p stays in the e_w box between transmissions when the sensor adds its
 own measurement noise of the same half width).
 """

@@ -1,4 +1,4 @@
-"""Stabilising upper bounds tau_max(w_hat) on the transmission interval (DESIGN 1.5).
+"""Stabilising upper bounds tau_max(w_hat) on the transmission interval (docs/design.md 1.5).
 
 Three providers share one interface (:class:`TauMaxProvider`): ``constant``, ``mati`` and
 ``lmi`` (the default). Each maps transmitted reference velocities w_hat = (v_r, w_r), shape

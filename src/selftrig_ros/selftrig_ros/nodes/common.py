@@ -161,8 +161,12 @@ class ConfiguredNode(Node):
         configuration is inconsistent.
     """
 
-    def __init__(self, node_name: str, params: type, **node_kwargs) -> None:
+    def __init__(self, node_name: str, params: type, *, owns_sim_time: bool = False, **node_kwargs) -> None:
         super().__init__(node_name, **node_kwargs)
+        use_sim_time = self.get_parameter("use_sim_time").value
+        if owns_sim_time and use_sim_time:
+            raise ParameterError(f"parameter use_sim_time=true: {node_name} owns sim time (it publishes /clock) "
+                                 "and runs on the wall clock; set use_sim_time false")
         self._params_cls = params
         names = []
         for field in dataclasses.fields(params):
@@ -205,6 +209,12 @@ class ConfiguredNode(Node):
 
     def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         """Validate a change (rclpy's on-set callback): build and check the new config, apply nothing."""
+        for parameter in parameters:
+            if parameter.name == "use_sim_time" and parameter.value != self.get_parameter("use_sim_time").value:
+                self.diagnostics.count("parameter_changes_rejected")
+                return SetParametersResult(successful=False, reason=(
+                    f"use_sim_time cannot change at runtime (to {parameter.value!r}): every received stamp is "
+                    "judged against this node's clock; restart the node with the other value"))
         values = {name: self.get_parameter(name).value for name in self._param_names}
         values.update({p.name: p.value for p in parameters if p.name in self._param_names})
         try:
@@ -451,7 +461,7 @@ class Diagnostics:
 
 
 def limit_torch_threads() -> None:
-    """One intra-op thread: the machine is shared and the nodes' batches are small (DESIGN 1.4)."""
+    """One intra-op thread: the machine is shared and the nodes' batches are small (docs/design.md 1.4)."""
     import torch
 
     torch.set_num_threads(1)

@@ -31,7 +31,6 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import Pose, PoseArray, PoseWithCovarianceStamped, TwistStamped, Vector3Stamped
 from rclpy.clock import Clock, ClockType
-from rclpy.parameter import Parameter
 from std_msgs.msg import Header
 
 from selftrig_ros.core.config import ProblemConfig
@@ -84,8 +83,6 @@ class FilterParams:
 
 class ParticleFilterNode(ConfiguredNode):
     def __init__(self, **node_kwargs) -> None:
-        node_kwargs["parameter_overrides"] = [Parameter("use_sim_time", value=True)] + list(
-            node_kwargs.get("parameter_overrides", []))
         super().__init__("particle_filter", FilterParams, **node_kwargs)
         cfg = self.config
         self._filter = ParticleFilter(problem=cfg.problem_config(explicit_parameters(self)),

@@ -66,7 +66,6 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from rclpy.clock import Clock, ClockType
-from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
@@ -126,10 +125,8 @@ class PlantParams:
 
 class PlantSim(ConfiguredNode):
     def __init__(self, **node_kwargs) -> None:
-        # The plant owns sim time: its own clock is never /clock.
-        node_kwargs["parameter_overrides"] = list(node_kwargs.get("parameter_overrides", [])) + [
-            Parameter("use_sim_time", value=False)]
-        super().__init__("plant_sim", PlantParams, **node_kwargs)
+        # The plant owns sim time: its own clock is never /clock (use_sim_time true is refused).
+        super().__init__("plant_sim", PlantParams, owns_sim_time=True, **node_kwargs)
         cfg = self.config
         self._sensor_rng = np.random.default_rng(cfg.seed)
         self._sensor = self._make_sensor(cfg)

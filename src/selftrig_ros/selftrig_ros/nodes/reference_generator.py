@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rclpy.parameter import Parameter
 
 from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, WORLD_FRAME, ConfiguredNode, ParameterError,
@@ -56,10 +55,11 @@ class ReferenceParams:
 
 class ReferenceGenerator(ConfiguredNode):
     def __init__(self, **node_kwargs) -> None:
-        node_kwargs.setdefault("parameter_overrides", [])
-        node_kwargs["parameter_overrides"] = [Parameter("use_sim_time", value=True)] + list(
-            node_kwargs["parameter_overrides"])
         super().__init__("reference_generator", ReferenceParams, **node_kwargs)
+        if not self.get_parameter("use_sim_time").value:
+            raise ParameterError("parameter use_sim_time=false: reference_generator publishes the reference on "
+                                 "sim time from t = 0 (plant_sim's /clock); on the wall clock the trajectory would "
+                                 "start at the Unix epoch; set use_sim_time true")
         self._trajectory = self.config.trajectory()
         self._pose_pub = self.create_publisher(PoseStamped, "reference/pose", topic_qos("reference/pose"))
         self._twist_pub = self.create_publisher(TwistStamped, "reference/twist", topic_qos("reference/twist"))

@@ -27,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped, TwistStamped, Vector3Stamped
-from rclpy.parameter import Parameter
 from std_msgs.msg import Header
 
 from selftrig_ros.core.config import ProblemConfig
@@ -137,8 +136,6 @@ def load_value_function(path: Path | None, problem: ProblemConfig, tau_max):
 
 class TriggerController(ConfiguredNode):
     def __init__(self, **node_kwargs) -> None:
-        node_kwargs["parameter_overrides"] = [Parameter("use_sim_time", value=True)] + list(
-            node_kwargs.get("parameter_overrides", []))
         super().__init__("trigger_controller", ControllerParams, **node_kwargs)
         cfg = self.config
         self._problem = cfg.problem_config(explicit_parameters(self))
