@@ -10,9 +10,7 @@ from selftrig_ros.cli import main
 @pytest.mark.parametrize("argv, named", [
     (["decide", "1e308", "1", "0", "--ref", "1", "1"], "X1 = 1e+308"),
     (["decide", "0.1", "-500", "0", "--ref", "1", "1"], "X2 = -500.0"),
-    (["decide", "0.1", "0.2", "nan", "--ref", "1", "1"], "X3 = nan"),
-    (["decide", "0.1", "0.2", "0", "--ref", "inf", "1"], "--ref V = inf"),
-])
+])  # non-finite input is refused while parsing (tests/test_cli_arguments.py)
 def test_decide_refuses_states_outside_the_domain_naming_the_value(argv, named, capsys):
     assert main(argv) == 2
     captured = capsys.readouterr()

@@ -11,7 +11,6 @@ CLI: every ``selftrig`` subcommand exits 2 on bad arguments or unreadable files,
 from __future__ import annotations
 
 import subprocess
-from pathlib import Path
 
 import pytest
 

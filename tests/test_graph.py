@@ -20,7 +20,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
-from rosutil import REPO, executable, private_context, wait_for  # noqa: E402
+from rosutil import executable, private_context, wait_for  # noqa: E402
 from selftrig_ros.launcher import Graph  # noqa: E402
 from selftrig_ros.nodes.common import NS_PER_S, stamp_ns, topic_qos  # noqa: E402
 from selftrig_ros.nodes.readiness import Readiness  # noqa: E402

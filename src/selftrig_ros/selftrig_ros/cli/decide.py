@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
+from selftrig_ros.cli.options import FINITE, add_problem_arguments, problem_from_args
 from selftrig_ros.core.paths import VALUE_NET_FILE
 
 
@@ -13,8 +13,8 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser("decide", help="tau_max, tau* and Q(tau*) for one state",
                                    description="One ADP decision: the interval until the next transmission.")
     # One metavar: argparse cannot format a tuple metavar of a positional (`--help` crashed).
-    parser.add_argument("state", nargs=3, type=float, metavar="X", help="tracking error X1 X2 X3 [m, m, rad]")
-    parser.add_argument("--ref", nargs=2, type=float, required=True, metavar=("V", "W"),
+    parser.add_argument("state", nargs=3, type=FINITE, metavar="X", help="tracking error X1 X2 X3 [m, m, rad]")
+    parser.add_argument("--ref", nargs=2, type=FINITE, required=True, metavar=("V", "W"),
                         help="transmitted reference velocity (v_r [m/s], w_r [rad/s])")
     parser.add_argument("--model", type=Path, default=None, help=f"value network (default: models/{VALUE_NET_FILE})")
     add_problem_arguments(parser)
@@ -32,14 +32,11 @@ def run(args: argparse.Namespace) -> int:
 
     problem = problem_from_args(args)
     # Outside C_x the network is an extrapolation and the flow overflows: refuse, do not clip silently.
+    # (Non-finite values are refused while parsing: cli.options.FINITE.)
     bound = problem.domain.x_half_width
-    for name, value in zip(("X1", "X2", "X3"), args.state):
-        if not np.isfinite(value) or (name != "X3" and abs(value) > bound):
-            raise ConfigError(f"{name} = {value!r} is outside the problem's domain C_x (|x1|, |x2| <= {bound:g} m, "
-                              "x3 finite)")
-    for name, value in zip(("V", "W"), args.ref):
-        if not np.isfinite(value):
-            raise ConfigError(f"--ref {name} = {value!r} must be finite")
+    for name, value in zip(("X1", "X2"), args.state[:2]):
+        if abs(value) > bound:
+            raise ConfigError(f"{name} = {value!r} is outside the problem's domain C_x (|x1|, |x2| <= {bound:g} m)")
     tau_max = build_tau_max(problem)
     value, _ = load_value_network(args.model, problem, tau_max)
     policy = AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value.predict)

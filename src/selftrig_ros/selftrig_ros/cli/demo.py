@@ -14,7 +14,7 @@ import json
 import os
 from pathlib import Path
 
-from selftrig_ros.cli.options import add_problem_arguments, problem_argv
+from selftrig_ros.cli.options import DOMAIN_ID, REAL_TIME_FACTOR, SECONDS, add_problem_arguments, problem_argv
 
 
 def register(subparsers) -> None:
@@ -22,9 +22,9 @@ def register(subparsers) -> None:
                                    description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs"), help="parent directory of the run (default: runs)")
     parser.add_argument("--policy", default="adp", choices=("adp", "tau_max", "periodic", "event"))
-    parser.add_argument("--rate", type=float, default=4.0, help="real-time factor (default 4)")
-    parser.add_argument("--duration", type=float, default=12.0, help="sim seconds (default 12: the case study)")
-    parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "17")))
+    parser.add_argument("--rate", type=REAL_TIME_FACTOR, default=4.0, help="real-time factor (default 4)")
+    parser.add_argument("--duration", type=SECONDS, default=12.0, help="sim seconds (default 12: the case study)")
+    parser.add_argument("--domain-id", type=DOMAIN_ID, default=int(os.environ.get("ROS_DOMAIN_ID", "17")))
     add_problem_arguments(parser)  # handed to `selftrig graph` (the nodes) and `selftrig figures`
     parser.set_defaults(func=run)
 

@@ -6,6 +6,7 @@ import argparse
 import sys
 import time
 
+from selftrig_ros.cli.options import POSITIVE_SECONDS
 from selftrig_ros.core.errors import SelftrigError
 
 DISCOVERY_TIMEOUT_S = 5.0
@@ -15,7 +16,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("echo", help="print the messages of a topic as YAML")
     parser.add_argument("topic", help="topic name (contract topics need no publisher to resolve the type)")
     parser.add_argument("--once", action="store_true", help="print one message and exit")
-    parser.add_argument("--timeout", type=float, default=None, metavar="S",
+    parser.add_argument("--timeout", type=POSITIVE_SECONDS, default=None, metavar="S",
                         help="stop after S seconds; error if no message arrived by then")
     parser.set_defaults(func=run)
 
@@ -29,8 +30,6 @@ def run(args: argparse.Namespace) -> int:
     from selftrig_ros.msgconv import message_to_yaml
     from selftrig_ros.topics import message_class, type_name_to_class_path
 
-    if args.timeout is not None and not args.timeout > 0:
-        raise ValueError(f"--timeout must be > 0 seconds, got {args.timeout!r}")
     deadline = float("inf") if args.timeout is None else time.monotonic() + args.timeout
     received = 0
 

@@ -18,8 +18,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
-from selftrig_ros.core.errors import ConfigError
+from selftrig_ros.cli.options import SECONDS, SEED, add_problem_arguments, problem_from_args
 from selftrig_ros.core.paths import VALUE_NET_FILE
 
 DEFAULT_DETAIL = (8.0, 11.0)  # the second reference switch (8.8 s) and the response to it
@@ -30,8 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory (created if missing)")
     parser.add_argument("--model", type=Path, default=None, metavar="PATH",
                         help=f"value network checkpoint (default <models>/{VALUE_NET_FILE})")
-    parser.add_argument("--seed", type=int, default=0, metavar="N", help="episode seed (default 0)")
-    parser.add_argument("--detail", type=float, nargs=2, default=DEFAULT_DETAIL, metavar=("T0", "T1"),
+    parser.add_argument("--seed", type=SEED, default=0, metavar="N", help="episode seed (default 0)")
+    parser.add_argument("--detail", type=SECONDS, nargs=2, default=DEFAULT_DETAIL, metavar=("T0", "T1"),
                         help=f"window [s] of Fig. 4(c) (default {DEFAULT_DETAIL[0]:g} {DEFAULT_DETAIL[1]:g})")
     add_problem_arguments(parser)
     parser.set_defaults(func=run)
@@ -44,8 +43,6 @@ def run(args: argparse.Namespace) -> int:
     from selftrig_ros.core.problem import build_tau_max
     from selftrig_ros.core.simulation import EpisodeConfig, simulate_episode
 
-    if args.seed < 0:
-        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
     problem = problem_from_args(args)
     tau_max = build_tau_max(problem)
     value, where = load_value_network_if_present(args.model, problem, tau_max)

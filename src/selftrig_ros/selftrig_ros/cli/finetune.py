@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
+from selftrig_ros.cli.options import COUNT, SEED, add_problem_arguments, problem_from_args
 from selftrig_ros.core.paths import VALUE_NET_FILE
 
 
@@ -16,8 +16,8 @@ def register(subparsers) -> None:
     parser.add_argument("--base", type=Path, default=None, help=f"full-state network (default: models/{VALUE_NET_FILE})")
     parser.add_argument("--out", type=Path, default=None, help="output directory (default: the models directory)")
     parser.add_argument("--name", default="value_net_belief")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-episodes", type=int, default=None)
+    parser.add_argument("--seed", type=SEED, default=0)
+    parser.add_argument("--max-episodes", type=COUNT, default=None)
     parser.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not converged)")
     parser.add_argument("--force", action="store_true", help="overwrite an existing network")
     add_problem_arguments(parser)

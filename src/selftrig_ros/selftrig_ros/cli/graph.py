@@ -6,13 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from selftrig_ros.cli.options import add_problem_arguments, problem_overrides
+from selftrig_ros.cli.options import (DOMAIN_ID, POSITIVE_SECONDS, REAL_TIME_FACTOR, SECONDS, Bounded,
+                                      add_problem_arguments, problem_overrides)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("graph", help="run the node graph (plant, reference, filter, controller)")
-    parser.add_argument("--duration", type=float, default=12.0, metavar="S", help="sim seconds to run (default 12)")
-    parser.add_argument("--rate", type=float, default=None, metavar="R",
+    parser.add_argument("--duration", type=SECONDS, default=12.0, metavar="S", help="sim seconds to run (default 12)")
+    parser.add_argument("--rate", type=REAL_TIME_FACTOR, default=None, metavar="R",
                         help="real-time factor: sim seconds per wall second (default: the parameter file's)")
     parser.add_argument("--policy", default=None, choices=("adp", "tau_max", "periodic", "event"),
                         help="triggering policy (default: the parameter file's)")
@@ -22,14 +23,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="also run the recorder node, writing a bag at DIR (must not exist)")
     parser.add_argument("--params", type=Path, default=None, metavar="FILE",
                         help="parameter YAML (default: the installed config/selftrig.yaml)")
-    parser.add_argument("--domain-id", type=int, default=0, metavar="N", help="ROS_DOMAIN_ID (default 0)")
+    parser.add_argument("--domain-id", type=DOMAIN_ID, default=0, metavar="N", help="ROS_DOMAIN_ID (default 0)")
     parser.add_argument("--log-dir", type=Path, default=Path("build/graph"), metavar="DIR",
                         help="one <node>.log per process (default build/graph)")
-    parser.add_argument("--realtime-priority", type=int, default=0, metavar="N",
+    parser.add_argument("--realtime-priority", type=Bounded(int, low=0, high=99), default=0, metavar="N",
                         help="run particle_filter and trigger_controller under SCHED_FIFO priority N (1..99) "
                              "for the lowest measurement -> cmd_vel latency; needs CAP_SYS_NICE or ulimit -r "
                              "(default 0: normal scheduling)")
-    parser.add_argument("--timeout", type=float, default=None, metavar="S",
+    parser.add_argument("--timeout", type=POSITIVE_SECONDS, default=None, metavar="S",
                         help="wall seconds before the run is aborted (default: 60 + 3 x duration / rate)")
     add_problem_arguments(parser, default=None)
     parser.set_defaults(func=run)
@@ -60,14 +61,6 @@ def problem_parameters(args: argparse.Namespace, log_dir: Path) -> dict[str, dic
 def run(args: argparse.Namespace) -> int:
     from selftrig_ros.launcher import GRAPH_NODES, run_graph
 
-    if not args.duration >= 0:
-        raise ValueError(f"--duration must be >= 0 sim seconds, got {args.duration!r}")
-    if args.rate is not None and not args.rate > 0:
-        raise ValueError(f"--rate must be > 0, got {args.rate!r}")
-    if not 0 <= args.realtime_priority <= 99:
-        raise ValueError(f"--realtime-priority must lie in [0, 99], got {args.realtime_priority!r}")
-    if not 0 <= args.domain_id <= 232:
-        raise ValueError(f"--domain-id must lie in [0, 232], got {args.domain_id!r}")
     plant = {"duration": float(args.duration)}
     if args.rate is not None:
         plant["real_time_factor"] = float(args.rate)

@@ -7,7 +7,7 @@ import dataclasses
 import json
 from pathlib import Path
 
-from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
+from selftrig_ros.cli.options import Bounded, add_problem_arguments, problem_from_args
 from selftrig_ros.core.paths import VALUE_NET_FILE
 
 
@@ -27,16 +27,16 @@ def register(subparsers) -> None:
     parser.add_argument("--segment", default="1,1", help="transmitted reference V,W of the segment (default: 1,1)")
     parser.add_argument("--model", type=Path, default=None, help=f"value network (default: models/{VALUE_NET_FILE})")
     parser.add_argument("--grid", default="25,25,24", help="nodes along x1,x2,x3 (default: 25,25,24)")
-    parser.add_argument("--box", type=float, default=4.0, help="half width of the x1, x2 box [m] (default: 4)")
-    parser.add_argument("--position-scale", type=float, default=0.3,
+    parser.add_argument("--box", type=Bounded(float, low=0.0, high=1e3, strict=True), default=4.0, help="half width of the x1, x2 box [m] (default: 4)")
+    parser.add_argument("--position-scale", type=Bounded(float, low=0.0, high=1e3, strict=True), default=0.3,
                         help="x1, x2 nodes uniform in asinh(x / S) [m]; 0 = uniform (default: 0.3)")
-    parser.add_argument("--heading-scale", type=float, default=2.0,
+    parser.add_argument("--heading-scale", type=Bounded(float, low=0.0, high=1e3, strict=True), default=2.0,
                         help="x3 nodes pi sinh(a u) / sinh(a), u uniform; 0 = uniform (default: 2)")
     parser.add_argument("--refine", default=None,
                         help="spacing study: comma-separated refinement factors of --grid, e.g. 1,1.5,2 (each level "
                              "warm-started from the last; the finest is the reference)")
-    parser.add_argument("--tol", type=float, default=1e-3, help="stop when sup |M V - V| < TOL (default: 1e-3)")
-    parser.add_argument("--episodes", type=int, default=200,
+    parser.add_argument("--tol", type=Bounded(float, low=0.0, high=1e6, strict=True), default=1e-3, help="stop when sup |M V - V| < TOL (default: 1e-3)")
+    parser.add_argument("--episodes", type=Bounded(int, low=0, high=10**6), default=200,
                         help="closed-loop episodes per policy on the segment model (0 = skip; default: 200)")
     parser.add_argument("--periods", default="0.2,0.3,0.4,0.5,0.6",
                         help="periods [s] of the periodic policies in the closed-loop comparison")

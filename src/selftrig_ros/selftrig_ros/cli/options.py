@@ -6,8 +6,65 @@ Public on purpose: subcommand modules import these and nothing private from each
 from __future__ import annotations
 
 import argparse
+import math
+from dataclasses import dataclass
 
 from selftrig_ros.core.problem import DEFAULT_PROBLEM
+
+
+@dataclass(frozen=True)
+class Bounded:
+    """argparse ``type=`` for a finite number in a range: ``type=Bounded(float, low=0, strict=True)``.
+
+    argparse reports the refusal as one line naming the option and the value
+    (``argument --rate: 'nan' is not a finite number > 0``), exit 2. Every numeric option of every
+    subcommand uses one (tests/test_cli_arguments.py checks that, and feeds each the bad values).
+
+    Attributes
+    ----------
+    kind : int or float.
+    low, high : inclusive bounds (None: unbounded on that side).
+    strict : the lower bound itself is refused (``> low``).
+    """
+
+    kind: type = float
+    low: float | None = None
+    high: float | None = None
+    strict: bool = False
+
+    @property
+    def __name__(self) -> str:  # argparse names the type in some messages
+        return self.describe()
+
+    def describe(self) -> str:
+        noun = "an integer" if self.kind is int else "a finite number"
+        parts = []
+        if self.low is not None:
+            parts.append(f"{'>' if self.strict else '>='} {self.low:g}")
+        if self.high is not None:
+            parts.append(f"<= {self.high:g}")
+        return f"{noun} {' and '.join(parts)}".strip()
+
+    def __call__(self, text: str):
+        try:
+            value = self.kind(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"{text!r} is not {self.describe()}") from None
+        below = self.low is not None and (value < self.low or (self.strict and value == self.low))
+        above = self.high is not None and value > self.high
+        if not math.isfinite(value) or below or above:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {self.describe()}")
+        return value
+
+
+#: Shared ranges: sim or wall seconds, real-time factors, ROS domain ids, seeds, counts.
+FINITE = Bounded(float)
+SECONDS = Bounded(float, low=0.0, high=1e6)
+POSITIVE_SECONDS = Bounded(float, low=0.0, high=1e6, strict=True)
+REAL_TIME_FACTOR = Bounded(float, low=0.0, high=1e4, strict=True)
+DOMAIN_ID = Bounded(int, low=0, high=232)
+SEED = Bounded(int, low=0, high=2**31 - 1)
+COUNT = Bounded(int, low=1, high=10**9)
 
 
 def add_problem_arguments(parser: argparse.ArgumentParser, *, default: str | None = DEFAULT_PROBLEM,

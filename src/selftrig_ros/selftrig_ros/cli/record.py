@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from selftrig_ros.cli.options import POSITIVE_SECONDS
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("record", help="record topics into a new rosbag2 (MCAP) bag")
@@ -11,7 +13,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("topics", nargs="*", metavar="TOPIC",
                         help="topics to record (default: every contract topic); "
                              "non-contract topics as name=package/msg/Type")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
+    parser.add_argument("--duration", type=POSITIVE_SECONDS, default=None, metavar="S",
                         help="stop after S wall-clock seconds (default: until SIGINT/SIGTERM)")
     parser.add_argument("--sim-time", action="store_true",
                         help="stamp log times with sim time from /clock (use_sim_time)")
@@ -23,8 +25,6 @@ def run(args: argparse.Namespace) -> int:
 
     from selftrig_ros.nodes.recorder import run as run_recorder
 
-    if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration must be > 0 seconds, got {args.duration!r}")
     overrides = [Parameter("bag_path", value=args.bag), Parameter("use_sim_time", value=args.sim_time)]
     if args.topics:
         overrides.append(Parameter("topics", value=list(args.topics)))

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
+from selftrig_ros.cli.options import Bounded, SECONDS, add_problem_arguments, problem_from_args
 from selftrig_ros.core.errors import BagFileError, ConfigError
 
 
@@ -34,9 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--cost-json", type=Path, metavar="FILE",
                         help="CostParams overrides as a JSON mapping (q, r, sampling_cost, gamma, discounting), "
                              "applied over the problem's cost")
-    parser.add_argument("--segment-jump", type=float, default=0.0, metavar="D",
+    parser.add_argument("--segment-jump", type=Bounded(float, low=0.0), default=0.0, metavar="D",
                         help="mark reference/twist changes larger than D (m/s or rad/s, max over v, w)")
-    parser.add_argument("--segments", type=float, nargs="*", metavar="T",
+    parser.add_argument("--segments", type=SECONDS, nargs="*", metavar="T",
                         help="explicit segment switch times [s] instead of detecting them")
     add_problem_arguments(parser, tau_max=False)  # the realized cost uses the problem's cost block
     parser.set_defaults(func=run)

@@ -6,12 +6,14 @@ import argparse
 import time
 from dataclasses import dataclass, field
 
+from selftrig_ros.cli.options import POSITIVE_SECONDS
+
 GRAPH_POLL_S = 0.2
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("topics", help="list topics with types and measured rates")
-    parser.add_argument("--duration", type=float, default=3.0, metavar="S",
+    parser.add_argument("--duration", type=POSITIVE_SECONDS, default=3.0, metavar="S",
                         help="measurement window in seconds (default 3)")
     parser.set_defaults(func=run)
 
@@ -36,8 +38,6 @@ def run(args: argparse.Namespace) -> int:
     from selftrig_ros.nodes.common import topic_qos
     from selftrig_ros.topics import message_class, type_name_to_class_path
 
-    if not args.duration > 0:
-        raise ValueError(f"--duration must be > 0 seconds, got {args.duration!r}")
     arrivals: dict[str, _Arrivals] = {}
     rclpy.init()
     node = None

@@ -7,7 +7,7 @@ import dataclasses
 import json
 from pathlib import Path
 
-from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
+from selftrig_ros.cli.options import COUNT, SEED, add_problem_arguments, problem_from_args
 from selftrig_ros.core.paths import VALUE_NET_FILE
 
 DEFAULT_NAME = Path(VALUE_NET_FILE).stem
@@ -21,10 +21,10 @@ def register(subparsers) -> None:
                                                "for the problem of --config/--set (the card records it).")
     parser.add_argument("--out", type=Path, default=None, help="output directory (default: the models directory)")
     parser.add_argument("--name", default=DEFAULT_NAME, help=f"file stem of the network and card (default: {DEFAULT_NAME})")
-    parser.add_argument("--seed", type=int, default=None, help="seed (default: the training preset's, 0)")
+    parser.add_argument("--seed", type=SEED, default=None, help="seed (default: the training preset's, 0)")
     parser.add_argument("--approximator", choices=("mlp", "rbf", "grid"), default="mlp")
-    parser.add_argument("--max-steps", type=int, default=None)
-    parser.add_argument("--batch-size", type=int, default=None)
+    parser.add_argument("--max-steps", type=COUNT, default=None)
+    parser.add_argument("--batch-size", type=COUNT, default=None)
     parser.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not converged)")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/NAME.training.pt")
     parser.add_argument("--force", action="store_true", help="overwrite an existing network")

@@ -59,7 +59,6 @@ acknowledged and ends with exit code 0; the launcher then stops the other nodes.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -75,7 +74,7 @@ from selftrig_ros.core.sensor import Sensor
 from selftrig_ros.nodes.readiness import GO, RUNNING, WAITING, Readiness
 from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, ConfiguredNode,
                                        MessageGate, ParameterError, RunComplete, param,
-                                       pose_values, quaternion_to_yaw, run_node, stamp_ns, to_stamp, topic_qos,
+                                       pose_values, quaternion_to_yaw, run_node, to_stamp, topic_qos,
                                        twist_values, wait_for_all_acked, yaw_to_quaternion)
 
 LOST_TOPIC = "selftrig/transmission_lost"
