@@ -145,7 +145,7 @@ def analyse_bag(bag: Path, duration: float) -> tuple[dict, np.ndarray]:
     transmissions, schedules = [], []
     arrivals: dict[str, dict[int, int]] = {"selftrig/measurement": {}, "cmd_vel": {}}
     diagnostics: dict[str, dict[str, str]] = {}
-    for entry in read_bag(bag):
+    for entry in read_bag(bag, topics=["/" + topic.lstrip("/") for topic in RECORDED]):
         topic = entry.topic.lstrip("/")  # the bag stores fully qualified names
         if topic == "selftrig/next_transmission":
             schedules.append(stamp_ns(entry.message.stamp))
@@ -154,7 +154,7 @@ def analyse_bag(bag: Path, duration: float) -> tuple[dict, np.ndarray]:
                 diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
         else:
             stamp = stamp_ns(entry.message.header.stamp)
-            if topic != "cmd_vel":
+            if topic in ("selftrig/measurement", "selftrig/transmission_lost"):
                 transmissions.append(stamp)
             if topic in arrivals:
                 arrivals[topic].setdefault(stamp, entry.log_time_ns)

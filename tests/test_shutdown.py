@@ -338,3 +338,38 @@ def test_shutdown_soak(tmp_path):
     out.write_text(json.dumps(summary, indent=2))
     print(json.dumps({k: v for k, v in summary.items() if k != "failed"}), flush=True)
     _assert_all_ok(outcomes)
+
+
+def test_nodes_die_with_a_killed_launcher(tmp_path):
+    """SIGKILL the launcher (no ``finally`` runs): every node it started ends on its own
+    (PR_SET_PDEATHSIG), so nothing lingers in the domain of the next run."""
+    import sys
+
+    script = ("import sys, time\n"
+              "from pathlib import Path\n"
+              "from selftrig_ros.launcher import Graph\n"
+              f"graph = Graph(domain_id=89, log_dir=Path({str(tmp_path)!r}))\n"
+              "graph.start()\n"
+              "print(' '.join(str(p.process.pid) for p in graph.processes.values()), flush=True)\n"
+              "time.sleep(120)\n")
+    launcher = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
+                                stdin=subprocess.DEVNULL)
+    try:
+        pids = [int(p) for p in launcher.stdout.readline().split()]
+        assert len(pids) == 4, pids
+        launcher.kill()
+        launcher.wait(timeout=10)
+        deadline = time.monotonic() + 15.0
+        while any(Path(f"/proc/{pid}").exists() and "Z" not in _state(pid) for pid in pids):
+            assert time.monotonic() < deadline, f"nodes {[p for p in pids if Path(f'/proc/{p}').exists()]} outlived it"
+            time.sleep(0.05)  # polling other processes' exit: no event to wait on
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+    except OSError:
+        return "Z"

@@ -1,35 +1,79 @@
 """Launch the selftrig_ros graph on a full ROS 2 install: `ros2 launch selftrig_ros selftrig.launch.py`.
 
-Arguments: params_file (default: the package's config/selftrig.yaml). plant_sim ends the run at
-its `duration`; its exit shuts the launch down. Without ros2 launch, `selftrig graph` starts the
-same executables with the same parameter file.
+Arguments (`ros2 launch selftrig_ros selftrig.launch.py --show-args`); each one left empty keeps
+the value of the parameter file, which is the one source of the defaults:
+
+    params_file       YAML with one /**/node section per node (default: the package's config/selftrig.yaml)
+    namespace         namespace of every node, e.g. /robot1 (default: none). /clock stays global:
+                      one graph per ROS domain until the fleet lands.
+    policy            adp | tau_max | periodic | event
+    duration          sim seconds until plant_sim ends the run
+    real_time_factor  sim seconds per wall second
+    record            bag directory: also run the recorder (the start waits for it)
+    use_sim_time      true | false for every node but plant_sim (which owns sim time)
+
+plant_sim ends the run at its `duration`; its exit shuts the launch down. Without ros2 launch,
+`selftrig graph` starts the same executables with the same file and the same overrides
+(selftrig_ros.launcher.run_overrides).
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from selftrig_ros.launcher import GRAPH_NODES, run_overrides
+
+ARGUMENTS = {
+    "namespace": "namespace of every node, e.g. /robot1 (empty: none)",
+    "policy": "triggering policy: adp | tau_max | periodic | event (empty: the parameter file's)",
+    "duration": "sim seconds until plant_sim ends the run (empty: the parameter file's)",
+    "real_time_factor": "sim seconds per wall second (empty: the parameter file's)",
+    "record": "bag directory (must not exist): also run the recorder (empty: no recording)",
+    "use_sim_time": "true | false for every node but plant_sim (empty: the parameter file's, true)",
+}
+
+
+def _float(name: str, text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"launch argument {name}:={text!r} is not a number") from None
+
+
+def _boolean(name: str, text: str) -> bool:
+    if text.lower() not in ("true", "false"):
+        raise ValueError(f"launch argument {name}:={text!r} must be true or false")
+    return text.lower() == "true"
+
+
+def _nodes(context):
+    value = {name: LaunchConfiguration(name).perform(context).strip() for name in ARGUMENTS}
+    params_file = LaunchConfiguration("params_file").perform(context)
+    overrides = run_overrides(
+        duration=_float("duration", value["duration"]) if value["duration"] else None,
+        real_time_factor=_float("real_time_factor", value["real_time_factor"]) if value["real_time_factor"] else None,
+        policy=value["policy"] or None,
+        record=os.path.abspath(value["record"]) if value["record"] else None,
+        use_sim_time=_boolean("use_sim_time", value["use_sim_time"]) if value["use_sim_time"] else None)
+    names = GRAPH_NODES + (("recorder",) if value["record"] else ())
+    nodes = {name: Node(package="selftrig_ros", executable=name, name=name, namespace=value["namespace"] or None,
+                        parameters=[params_file] + ([overrides[name]] if overrides.get(name) else []),
+                        output="screen")
+             for name in names}
+    return list(nodes.values()) + [
+        RegisterEventHandler(OnProcessExit(target_action=nodes["plant_sim"], on_exit=[EmitEvent(event=Shutdown())]))]
+
 
 def generate_launch_description():
     default_params = os.path.join(get_package_share_directory("selftrig_ros"), "config", "selftrig.yaml")
-    params_file = LaunchConfiguration("params_file")
-
-    def node(name):
-        return Node(package="selftrig_ros", executable=name, name=name, parameters=[params_file], output="screen")
-
-    plant = node("plant_sim")
-    return LaunchDescription([
-        DeclareLaunchArgument("params_file", default_value=default_params,
-                              description="YAML parameter file with one section per node"),
-        node("reference_generator"),
-        plant,
-        node("particle_filter"),
-        node("trigger_controller"),
-        RegisterEventHandler(OnProcessExit(target_action=plant, on_exit=[EmitEvent(event=Shutdown())])),
-    ])
+    return LaunchDescription(
+        [DeclareLaunchArgument("params_file", default_value=default_params,
+                               description="YAML parameter file with one /**/node section per node")]
+        + [DeclareLaunchArgument(name, default_value="", description=text) for name, text in ARGUMENTS.items()]
+        + [OpaqueFunction(function=_nodes)])

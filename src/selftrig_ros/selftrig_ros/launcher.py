@@ -79,6 +79,35 @@ def format_parameter(value: Any) -> str:
     return str(value)
 
 
+def run_overrides(*, duration: float | None = None, real_time_factor: float | None = None,
+                  policy: str | None = None, fallback: str | None = None, record: str | None = None,
+                  use_sim_time: bool | None = None) -> dict[str, dict[str, Any]]:
+    """Node parameter overrides for one run, shared by ``selftrig graph`` and the launch files.
+
+    Every argument left None keeps the parameter file's value: config/selftrig.yaml is the one
+    source of the defaults. ``record`` is the bag path of the recorder (which then takes part in
+    the start-up handshake); ``use_sim_time`` applies to every node but plant_sim, which owns
+    sim time.
+    """
+    overrides: dict[str, dict[str, Any]] = {"plant_sim": {}, "trigger_controller": {}}
+    if duration is not None:
+        overrides["plant_sim"]["duration"] = float(duration)
+    if real_time_factor is not None:
+        overrides["plant_sim"]["real_time_factor"] = float(real_time_factor)
+    for key, value in (("policy", policy), ("fallback", fallback)):
+        if value is not None:
+            overrides["trigger_controller"][key] = value
+    nodes = [n for n in GRAPH_NODES if n != "plant_sim"]
+    if record is not None:
+        overrides["recorder"] = {"bag_path": str(record)}
+        nodes.append("recorder")
+        overrides["plant_sim"]["participants"] = nodes
+    if use_sim_time is not None:
+        for node in nodes:
+            overrides.setdefault(node, {})["use_sim_time"] = bool(use_sim_time)
+    return overrides
+
+
 @dataclass
 class NodeProcess:
     name: str
@@ -185,7 +214,8 @@ class Graph:
             log_path = self.log_dir / f"{name}.log"
             with open(log_path, "wb") as log:
                 process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                           stdin=subprocess.DEVNULL, start_new_session=True)
+                                           stdin=subprocess.DEVNULL, start_new_session=True,
+                                           preexec_fn=_die_with_parent)
             self.processes[name] = NodeProcess(name, process, log_path)
 
     def wait(self, timeout: float) -> GraphResult:
@@ -228,6 +258,19 @@ class Graph:
                     process.wait(timeout=max(deadline - time.monotonic(), 0.0))
                 except subprocess.TimeoutExpired:
                     pass
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM it when the launcher dies (Linux PR_SET_PDEATHSIG).
+
+    Without it a launcher killed by SIGKILL (or SIGTERM, which skips its ``finally``) leaves its
+    nodes running, in their own sessions, in the same ROS domain as the next run: a benchmark
+    run that was interrupted once spoiled the next run's streams that way.
+    """
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def check_realtime(priority: int) -> None:

@@ -59,22 +59,15 @@ def problem_parameters(args: argparse.Namespace, log_dir: Path) -> dict[str, dic
 
 
 def run(args: argparse.Namespace) -> int:
-    from selftrig_ros.launcher import GRAPH_NODES, run_graph
+    from selftrig_ros.launcher import GRAPH_NODES, run_graph, run_overrides
 
-    plant = {"duration": float(args.duration)}
-    if args.rate is not None:
-        plant["real_time_factor"] = float(args.rate)
-    controller = {key: value for key, value in (("policy", args.policy), ("fallback", args.fallback))
-                  if value is not None}
-    overrides = {"plant_sim": plant, "trigger_controller": controller}
+    if args.record is not None and args.record.exists():
+        raise ValueError(f"--record {args.record} already exists")
+    overrides = run_overrides(duration=args.duration, real_time_factor=args.rate, policy=args.policy,
+                              fallback=args.fallback, record=None if args.record is None else args.record.resolve())
     for node, values in problem_parameters(args, args.log_dir).items():
         overrides.setdefault(node, {}).update(values)
-    nodes = GRAPH_NODES
-    if args.record is not None:
-        if args.record.exists():
-            raise ValueError(f"--record {args.record} already exists")
-        nodes = ("recorder",) + nodes
-        overrides["recorder"] = {"bag_path": str(args.record.resolve()), "use_sim_time": True}
+    nodes = GRAPH_NODES if args.record is None else ("recorder",) + GRAPH_NODES
     timeout = args.timeout if args.timeout is not None else 60.0 + 3.0 * args.duration / (args.rate or 1.0)
     result = run_graph(domain_id=args.domain_id, log_dir=args.log_dir, timeout=timeout, params_file=args.params,
                        overrides=overrides, nodes=nodes, realtime_priority=args.realtime_priority)

@@ -1,0 +1,100 @@
+"""The launch file's own logic, without ros2 launch (not installable here): each argument becomes the
+same typed override as in `selftrig graph`, an empty one keeps the parameter file's value.
+
+`launch`, `launch_ros` and `ament_index_python` are replaced by recording stand-ins; what is
+checked is what the file hands to launch_ros' Node.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from selftrig_ros.launcher import GRAPH_NODES
+
+LAUNCH_FILE = Path(__file__).resolve().parents[1] / "src" / "selftrig_ros" / "launch" / "selftrig.launch.py"
+
+
+class _Recorded:
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+class _LaunchConfiguration:
+    def __init__(self, name):
+        self.name = name
+
+    def perform(self, context):
+        return context[self.name]
+
+
+def _stand_ins() -> dict[str, types.ModuleType]:
+    modules = {name: types.ModuleType(name) for name in (
+        "launch", "launch.actions", "launch.event_handlers", "launch.events", "launch.substitutions",
+        "launch_ros", "launch_ros.actions", "ament_index_python", "ament_index_python.packages")}
+    modules["launch"].LaunchDescription = _Recorded
+    for name in ("DeclareLaunchArgument", "EmitEvent", "OpaqueFunction", "RegisterEventHandler"):
+        setattr(modules["launch.actions"], name, type(name, (_Recorded,), {}))
+    modules["launch.event_handlers"].OnProcessExit = type("OnProcessExit", (_Recorded,), {})
+    modules["launch.events"].Shutdown = type("Shutdown", (_Recorded,), {})
+    modules["launch.substitutions"].LaunchConfiguration = _LaunchConfiguration
+    modules["launch_ros.actions"].Node = type("Node", (_Recorded,), {})
+    modules["ament_index_python.packages"].get_package_share_directory = lambda package: f"/share/{package}"
+    return modules
+
+
+@pytest.fixture
+def launch_file(monkeypatch):
+    for name, module in _stand_ins().items():
+        monkeypatch.setitem(sys.modules, name, module)
+    spec = importlib.util.spec_from_file_location("selftrig_launch", LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _nodes(launch_file, **arguments):
+    description = launch_file.generate_launch_description()
+    declared = {a.args[0]: a.kwargs["default_value"] for a in description.args[0] if a.args}
+    context = {**declared, **arguments}
+    opaque = next(a for a in description.args[0] if type(a).__name__ == "OpaqueFunction")
+    actions = opaque.kwargs["function"](context)
+    return declared, {a.kwargs["name"]: a.kwargs for a in actions if type(a).__name__ == "Node"}
+
+
+def test_every_argument_is_declared_and_empty_keeps_the_parameter_file(launch_file):
+    declared, nodes = _nodes(launch_file)
+    assert set(declared) == {"params_file", "namespace", "policy", "duration", "real_time_factor", "record",
+                             "use_sim_time"}
+    assert declared["params_file"] == "/share/selftrig_ros/config/selftrig.yaml"
+    assert set(nodes) == set(GRAPH_NODES)
+    for node in nodes.values():
+        assert node["parameters"] == [declared["params_file"]] and node["namespace"] is None
+
+
+def test_arguments_become_typed_overrides_as_in_selftrig_graph(launch_file, tmp_path):
+    from selftrig_ros.launcher import run_overrides
+
+    _, nodes = _nodes(launch_file, namespace="/robot1", policy="periodic", duration="30", real_time_factor="2",
+                      record=str(tmp_path / "bag"), use_sim_time="true")
+    assert set(nodes) == set(GRAPH_NODES) | {"recorder"}
+    expected = run_overrides(duration=30.0, real_time_factor=2.0, policy="periodic", record=str(tmp_path / "bag"),
+                             use_sim_time=True)
+    for name, node in nodes.items():
+        assert node["namespace"] == "/robot1"
+        assert node["parameters"][1:] == ([expected[name]] if expected.get(name) else []), name
+    plant = nodes["plant_sim"]["parameters"][1]
+    assert plant["duration"] == 30.0 and isinstance(plant["duration"], float)  # 30 (int) would be refused
+    assert "recorder" in plant["participants"] and "use_sim_time" not in plant
+    assert nodes["recorder"]["parameters"][1]["bag_path"] == str(tmp_path / "bag")
+
+
+@pytest.mark.parametrize("argument, value, reason", [("duration", "long", "not a number"),
+                                                     ("use_sim_time", "yes", "true or false")])
+def test_a_bad_argument_is_refused_naming_it(launch_file, argument, value, reason):
+    with pytest.raises(ValueError, match=f"{argument}:='{value}'.*{reason}"):
+        _nodes(launch_file, **{argument: value})
