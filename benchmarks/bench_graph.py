@@ -58,7 +58,7 @@ from rosutil import private_context  # noqa: E402
 TARGET_RATE = 10.0
 TARGET_LATENESS_NS = 1_000_000  # 1 ms sim time
 TARGET_LATENCY_P99_MS = 5.0
-DOMAIN_ID = 91
+DOMAIN_ID = 151  # apart from the test suite's domains (tests run beside benchmarks)
 RECORDED = ("selftrig/measurement", "selftrig/transmission_lost", "selftrig/next_transmission", "cmd_vel",
             "/diagnostics")
 
@@ -96,7 +96,7 @@ class PublishTimeProbe:
         from geometry_msgs.msg import TwistStamped, Vector3Stamped
         from rclpy.executors import SingleThreadedExecutor
 
-        from selftrig_ros.nodes.common import stamp_ns, topic_qos
+        from selftrig_ros.nodes.messages import stamp_ns, topic_qos
 
         with private_context(self._domain_id) as context:
             import rclpy
@@ -140,7 +140,7 @@ def analyse_bag(bag: Path, duration: float) -> tuple[dict, np.ndarray]:
     arrival at the recorder, while its stamp is sim time.
     """
     from selftrig_ros.bagio import read_bag
-    from selftrig_ros.nodes.common import NS_PER_S, stamp_ns
+    from selftrig_ros.nodes.messages import NS_PER_S, stamp_ns
 
     transmissions, schedules = [], []
     arrivals: dict[str, dict[int, int]] = {"selftrig/measurement": {}, "cmd_vel": {}}

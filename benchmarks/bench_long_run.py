@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-DOMAIN_ID = 93
+DOMAIN_ID = 152  # apart from the test suite's domains (tests run beside benchmarks)
 TARGET_RSS_GROWTH = 0.10
 
 
@@ -51,18 +51,18 @@ class RssSampler(threading.Thread):
         super().__init__(daemon=True)
         self.graph, self.period = graph, period
         self.samples: dict[str, list[tuple[float, int]]] = {}
-        self._stop = threading.Event()
+        self._stopping = threading.Event()
 
     def run(self) -> None:
         started = time.monotonic()
-        while not self._stop.wait(self.period):
+        while not self._stopping.wait(self.period):
             for name, process in list(self.graph.processes.items()):
                 rss = _rss_kib(process.process.pid)
                 if rss is not None and process.process.poll() is None:
                     self.samples.setdefault(name, []).append((time.monotonic() - started, rss))
 
     def stop(self) -> None:
-        self._stop.set()
+        self._stopping.set()
         self.join()
 
 

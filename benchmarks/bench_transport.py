@@ -3,7 +3,7 @@
 This process and an echo subprocess (this file with ``--echo``) each spin one node with rclpy's
 SingleThreadedExecutor, as the selftrig nodes do; the echo node republishes every
 Vector3Stamped it receives on ``selftrig/measurement`` to ``cmd_vel``-like ``bench/echo`` with
-the graph's QoS (nodes.common.topic_qos). Each round trip (publish -> echo callback -> publish
+the graph's QoS (nodes.messages.topic_qos). Each round trip (publish -> echo callback -> publish
 -> callback here) is timed with perf_counter, one message every 20 ms so that every one finds
 both executors idle, as a transmission does. The graph's measurement -> cmd_vel path has two
 such hops (plant -> filter -> controller) plus the filter update and the control law.
@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from rosutil import private_context, ros_env, wait_for  # noqa: E402
 
-DOMAIN_ID = 92
+DOMAIN_ID = 153  # apart from the test suite's domains (tests run beside benchmarks)
 PING, ECHO = "selftrig/measurement", "bench/echo"
 SPACING_S = 0.02
 
@@ -35,7 +35,7 @@ def echo(domain_id: int, seconds: float) -> None:
     from geometry_msgs.msg import Vector3Stamped
     from rclpy.executors import SingleThreadedExecutor
 
-    from selftrig_ros.nodes.common import topic_qos
+    from selftrig_ros.nodes.messages import topic_qos
 
     with private_context(domain_id) as context:
         node = rclpy.create_node("bench_echo", context=context)
@@ -55,7 +55,7 @@ def measure(round_trips: int, domain_id: int) -> dict:
     from geometry_msgs.msg import Vector3Stamped
     from rclpy.executors import SingleThreadedExecutor
 
-    from selftrig_ros.nodes.common import topic_qos
+    from selftrig_ros.nodes.messages import topic_qos
 
     budget = 60.0 + round_trips * SPACING_S * 2
     partner = subprocess.Popen([sys.executable, __file__, "--echo", "--domain-id", str(domain_id),

@@ -61,7 +61,7 @@ def set_float(msg, value: float) -> None:
 
 def valid_message(topic: str, stamp_ns: int):
     """A well-formed message of contract topic ``topic`` stamped ``stamp_ns`` (documented frame)."""
-    from selftrig_ros.nodes.common import REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, contract_class, to_stamp
+    from selftrig_ros.nodes.messages import REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, contract_class, to_stamp
 
     frames = {"cmd_vel": ROBOT_FRAME, "selftrig/measurement": ROBOT_FRAME, "selftrig/estimate": ROBOT_FRAME,
               "selftrig/transmission_lost": ROBOT_FRAME, "selftrig/reference_measurement": REFERENCE_FRAME,
@@ -81,7 +81,7 @@ def valid_message(topic: str, stamp_ns: int):
 def carries_floats(topic: str) -> bool:
     from std_msgs.msg import Header
 
-    from selftrig_ros.nodes.common import contract_class
+    from selftrig_ros.nodes.messages import contract_class
 
     return contract_class(topic) is not Header
 
@@ -102,7 +102,7 @@ def malformed_message(topic: str, kind: str, now_ns: int, last_ns: int):
     ``last_ns`` is the stamp of the last valid message the node accepted on ``topic`` (the
     ``out_of_order`` defect is earlier than it, and valid otherwise).
     """
-    from selftrig_ros.nodes.common import NS_PER_S
+    from selftrig_ros.nodes.messages import NS_PER_S
 
     stamps = {"future_stamp": now_ns + round(FUTURE_S * NS_PER_S), "stale_stamp": now_ns - round(STALE_S * NS_PER_S),
               "out_of_order": last_ns - round(BACKWARDS_S * NS_PER_S)}

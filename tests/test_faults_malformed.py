@@ -25,7 +25,8 @@ from std_msgs.msg import Header  # noqa: E402
 
 import faultutil  # noqa: E402
 from rosutil import private_context, wait_for  # noqa: E402
-from selftrig_ros.nodes.common import NS_PER_S, RunComplete, contract_class, stamp_ns, to_stamp, topic_qos  # noqa: E402
+from selftrig_ros.nodes.messages import NS_PER_S, contract_class, stamp_ns, to_stamp, topic_qos  # noqa: E402
+from selftrig_ros.nodes.runtime import RunComplete  # noqa: E402
 from selftrig_ros.nodes.readiness import Readiness  # noqa: E402
 
 DOMAIN_FILTER, DOMAIN_CONTROLLER, DOMAIN_PLANT = 70, 71, 72

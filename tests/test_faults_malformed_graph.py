@@ -29,7 +29,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 import faultutil  # noqa: E402
 from rosutil import executable, private_context, wait_for  # noqa: E402
 from selftrig_ros.launcher import GRAPH_NODES, Graph  # noqa: E402
-from selftrig_ros.nodes.common import NS_PER_S, contract_class, stamp_ns, topic_qos  # noqa: E402
+from selftrig_ros.nodes.messages import NS_PER_S, contract_class, stamp_ns, topic_qos  # noqa: E402
 from selftrig_ros.nodes.readiness import Readiness  # noqa: E402
 
 pytestmark = [pytest.mark.faults_long, pytest.mark.graph]

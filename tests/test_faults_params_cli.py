@@ -19,7 +19,7 @@ pytest.importorskip("rclpy")
 from rclpy.parameter import Parameter  # noqa: E402
 
 from rosutil import REPO, executable, private_context, ros_env  # noqa: E402
-from selftrig_ros.nodes.common import ParameterError  # noqa: E402
+from selftrig_ros.nodes.parameters import ParameterError  # noqa: E402
 
 DOMAIN_ID = 76
 SELFTRIG = REPO / ".venv" / "bin" / "selftrig"

@@ -31,7 +31,7 @@ from std_msgs.msg import Header  # noqa: E402
 import faultutil  # noqa: E402
 from rosutil import executable, private_context, wait_for  # noqa: E402
 from selftrig_ros.launcher import Graph, NodeProcess, ros_environment  # noqa: E402
-from selftrig_ros.nodes.common import NS_PER_S, contract_class, stamp_ns, to_stamp, topic_qos  # noqa: E402
+from selftrig_ros.nodes.messages import NS_PER_S, contract_class, stamp_ns, to_stamp, topic_qos  # noqa: E402
 from selftrig_ros.nodes.readiness import Readiness  # noqa: E402
 
 

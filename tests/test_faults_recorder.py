@@ -55,7 +55,7 @@ def record(workdir: Path, seconds: float, stop_signal: signal.Signals, signal_af
     from rclpy.executors import SingleThreadedExecutor
 
     from selftrig_ros.bagio import bag_topics, read_bag
-    from selftrig_ros.nodes.common import contract_class
+    from selftrig_ros.nodes.messages import contract_class
 
     bag = workdir / "bag"
     recorder = _start_recorder(bag, workdir / "recorder.log")

@@ -22,7 +22,7 @@ from std_msgs.msg import Header  # noqa: E402
 
 from rosutil import executable, private_context, wait_for  # noqa: E402
 from selftrig_ros.launcher import Graph  # noqa: E402
-from selftrig_ros.nodes.common import NS_PER_S, stamp_ns, topic_qos  # noqa: E402
+from selftrig_ros.nodes.messages import NS_PER_S, stamp_ns, topic_qos  # noqa: E402
 from selftrig_ros.nodes.readiness import Readiness  # noqa: E402
 
 pytestmark = pytest.mark.graph

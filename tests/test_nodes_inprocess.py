@@ -24,11 +24,13 @@ from std_msgs.msg import Header  # noqa: E402
 
 from rosutil import private_context, wait_for  # noqa: E402
 from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory  # noqa: E402
-from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME,  # noqa: E402
-                                       ParameterError, RunComplete, stamp_ns, to_stamp, topic_qos)
+from selftrig_ros.nodes.messages import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME,  # noqa: E402
+                                         stamp_ns, to_stamp, topic_qos)
+from selftrig_ros.nodes.parameters import ParameterError  # noqa: E402
 from selftrig_ros.nodes.plant_sim import PlantSim  # noqa: E402
 from selftrig_ros.nodes.readiness import GO, Readiness  # noqa: E402
 from selftrig_ros.nodes.reference_generator import ReferenceGenerator  # noqa: E402
+from selftrig_ros.nodes.runtime import RunComplete  # noqa: E402
 
 DOMAIN_ID = 53
 

@@ -266,7 +266,7 @@ def test_nodes_refuse_to_start_on_a_disagreement_and_use_the_problem_otherwise(t
     from rclpy.parameter import Parameter
     from rosutil import private_context
 
-    from selftrig_ros.nodes.common import ParameterError
+    from selftrig_ros.nodes.parameters import ParameterError
     from selftrig_ros.nodes.particle_filter import ParticleFilterNode
     from selftrig_ros.nodes.trigger_controller import TriggerController
 

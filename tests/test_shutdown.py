@@ -17,7 +17,7 @@ node (launch's own shutdown), i.e. two SIGINTs a few microseconds apart.
 
 Checks: exit code 0 before a deadline (polled, not sleep-then-check) and nothing in the node's
 output that looks like a traceback. A node still running at the deadline gets SIGQUIT (the
-nodes dump every thread's stack, nodes.common.install_stop_signals) and SIGKILL; the dump is in
+nodes dump every thread's stack, nodes.runtime.install_stop_signals) and SIGKILL; the dump is in
 the failure message.
 
 ``make test`` runs every node in ``startup`` with each signal and one graph per other state.

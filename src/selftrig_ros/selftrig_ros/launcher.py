@@ -243,7 +243,7 @@ class Graph:
         """SIGINT every running node, then SIGTERM, each for ``stop_timeout``; then SIGQUIT and SIGKILL.
 
         A node still running after SIGTERM hangs outside its spin loop; SIGQUIT makes it write the
-        stack of every thread to its log (nodes.common.install_stop_signals) before SIGKILL.
+        stack of every thread to its log (nodes.runtime.install_stop_signals) before SIGKILL.
         """
         for sig, timeout in ((signal.SIGINT, self.stop_timeout), (signal.SIGTERM, self.stop_timeout),
                              (signal.SIGQUIT, 1.0), (signal.SIGKILL, self.stop_timeout)):

@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from selftrig_ros.graph import topic_type_name
-    from selftrig_ros.nodes.common import topic_qos
+    from selftrig_ros.nodes.messages import topic_qos
     from selftrig_ros.msgconv import message_to_yaml
     from selftrig_ros.topics import message_class, type_name_to_class_path
 

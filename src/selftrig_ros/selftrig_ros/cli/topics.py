@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    from selftrig_ros.nodes.common import topic_qos
+    from selftrig_ros.nodes.messages import topic_qos
     from selftrig_ros.topics import message_class, type_name_to_class_path
 
     arrivals: dict[str, _Arrivals] = {}

@@ -35,9 +35,11 @@ from std_msgs.msg import Header
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.particle_filter import FilterSettings, ParticleFilter
-from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, ConfiguredNode, MessageGate,
-                                       ParameterError, param, run_node, to_stamp, topic_qos, twist_values,
-                                       yaw_to_quaternion)
+from selftrig_ros.nodes.gate import MessageGate
+from selftrig_ros.nodes.messages import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, to_stamp, topic_qos, twist_values,
+                                         yaw_to_quaternion)
+from selftrig_ros.nodes.parameters import ConfiguredNode, param, ParameterError
+from selftrig_ros.nodes.runtime import run_node
 from selftrig_ros.nodes.problem_params import explicit_parameters, node_problem
 from selftrig_ros.nodes.readiness import Readiness
 

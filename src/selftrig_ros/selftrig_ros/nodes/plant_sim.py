@@ -72,10 +72,11 @@ from selftrig_ros.core.config import NoiseModel
 from selftrig_ros.core.model import advance_pose, tracking_error
 from selftrig_ros.core.sensor import Sensor
 from selftrig_ros.nodes.readiness import GO, RUNNING, WAITING, Readiness
-from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, ConfiguredNode,
-                                       MessageGate, ParameterError, RunComplete, param,
-                                       pose_values, quaternion_to_yaw, run_node, to_stamp, topic_qos,
-                                       twist_values, wait_for_all_acked, yaw_to_quaternion)
+from selftrig_ros.nodes.gate import MessageGate
+from selftrig_ros.nodes.messages import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, pose_values,
+                                         quaternion_to_yaw, to_stamp, topic_qos, twist_values, yaw_to_quaternion)
+from selftrig_ros.nodes.parameters import ConfiguredNode, param, ParameterError
+from selftrig_ros.nodes.runtime import run_node, RunComplete, wait_for_all_acked
 
 LOST_TOPIC = "selftrig/transmission_lost"
 #: Wall period of the start-up check [s] (the handshake's own evaluation runs every 0.05 s).

@@ -51,7 +51,7 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from selftrig_ros.nodes.common import topic_qos
+from selftrig_ros.nodes.messages import topic_qos
 
 READINESS_TOPIC = "selftrig/readiness"
 #: Endpoints every rclpy node has, or that no run depends on.
@@ -165,7 +165,7 @@ class Readiness:
     node : the owning node.
     on_go : called once per start-up when the coordinator says ``go`` (not when this node joins
         a graph that is running already).
-    diagnostics : the node's nodes.common.Diagnostics, which counts malformed readiness samples
+    diagnostics : the node's nodes.diagnostics.Diagnostics, which counts malformed readiness samples
         (``rejected/selftrig/readiness/malformed``); None for nodes without one (test probes).
     coordinator : True for the owner of sim time, which decides the start with :meth:`missing`
         and :meth:`set_state`.

@@ -33,7 +33,8 @@ from rclpy.parameter import Parameter
 
 from selftrig_ros.bagio import BagWriter, is_storable_type
 from selftrig_ros.core.errors import ConfigError, SelftrigError
-from selftrig_ros.nodes.common import init_without_signal_handlers, shutdown, spin_until_stopped, topic_qos
+from selftrig_ros.nodes.messages import topic_qos
+from selftrig_ros.nodes.runtime import init_without_signal_handlers, shutdown, spin_until_stopped
 from selftrig_ros.nodes.readiness import Readiness
 from selftrig_ros.topics import TOPICS, message_class, topic_spec, type_name_to_class_path
 
@@ -200,7 +201,7 @@ def run(args: list[str] | None = None, *, parameter_overrides: Sequence[Paramete
     """
     # SIGINT and SIGTERM end the loop between bounded spins, never inside a write, and also
     # during start-up, where the bag is being created, they only set the flag; the bag is closed
-    # in ``finally`` (see nodes.common.install_stop_signals and nodes.common.shutdown).
+    # in ``finally`` (see nodes.runtime.install_stop_signals and nodes.runtime.shutdown).
     node: RecorderNode | None = None
     executor: SingleThreadedExecutor | None = None
     deadline = math.inf if duration_s is None else time.monotonic() + duration_s

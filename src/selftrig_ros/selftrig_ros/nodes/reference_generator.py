@@ -16,8 +16,9 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped
 
 from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory
-from selftrig_ros.nodes.common import (NS_PER_S, REFERENCE_FRAME, WORLD_FRAME, ConfiguredNode, ParameterError,
-                                       param, run_node, to_stamp, topic_qos, yaw_to_quaternion)
+from selftrig_ros.nodes.messages import NS_PER_S, REFERENCE_FRAME, WORLD_FRAME, to_stamp, topic_qos, yaw_to_quaternion
+from selftrig_ros.nodes.parameters import ConfiguredNode, param, ParameterError
+from selftrig_ros.nodes.runtime import run_node
 from selftrig_ros.nodes.readiness import Readiness
 
 _CASE = ReferenceSchedule.case_study()

@@ -1,0 +1,214 @@
+"""The main loop of every node: signals, bounded spinning, ordered shutdown (ros2/demos skeleton)."""
+
+from __future__ import annotations
+
+import faulthandler
+import gc
+import math
+import os
+import signal
+import threading
+import time
+from typing import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from selftrig_ros.core.errors import SelftrigError
+
+
+class RunComplete(Exception):
+    """Raised from a callback when the node has finished its work (the plant reached `duration`)."""
+
+
+SPIN_PERIOD = 0.1
+"""Longest wall time [s] between two checks for a pending SIGINT/SIGTERM."""
+
+STOP_LIMIT = 3.0
+"""Wall seconds from the first SIGINT/SIGTERM to the end of the process before the stop watchdog
+dumps every thread's stack to stderr and ends the process with exit code 1 (a clean stop takes
+~0.3 s; ros2 launch escalates to SIGTERM after 5 s, the launcher after 10 s)."""
+
+#: The first SIGINT/SIGTERM (its number), or None. A plain module attribute, set from the signal
+#: handler without any lock: a Python signal handler can be interrupted by the next signal's
+#: handler (Ctrl-C on ros2 launch delivers two SIGINTs microseconds apart: the terminal's and
+#: launch's), so a handler that takes a lock (threading.Event.set does) can wait forever for the
+#: lock held by the handler it interrupted, and from then on every SIGINT/SIGTERM handler blocks
+#: behind it: the node ignores both until SIGKILL.
+_stop_signal: int | None = None
+#: True while the node is being built (imports, model files, torch): a signal then raises
+#: KeyboardInterrupt at once instead of waiting for the spin loop (``run_node`` exits 0).
+_interrupt_startup = False
+_watchdog_fds: tuple[int, int] | None = None
+
+
+def _request_stop(signum, _frame) -> None:
+    global _stop_signal
+    if _stop_signal is None:
+        _stop_signal = signum
+    if _interrupt_startup:
+        raise KeyboardInterrupt
+
+
+def stop_requested() -> bool:
+    """True once SIGINT or SIGTERM arrived (after :func:`install_stop_signals`)."""
+    return _stop_signal is not None
+
+
+def _stop_watchdog(read_fd: int) -> None:
+    """Arm the stop watchdog on the first signal byte written by the C-level signal handler.
+
+    This runs in its own thread, so it arms even while the main thread is blocked in C (rcl, DDS,
+    a blocking call in a callback), where the Python-level handler cannot run.
+    """
+    while True:
+        try:
+            data = os.read(read_fd, 64)
+        except InterruptedError:
+            continue
+        except OSError:
+            return
+        if not data:
+            return
+        if any(byte in (signal.SIGINT, signal.SIGTERM) for byte in data):
+            faulthandler.dump_traceback_later(STOP_LIMIT, exit=True)
+            return
+
+
+def install_stop_signals(*, interrupt_startup: bool = True) -> None:
+    """SIGINT and SIGTERM set a flag that the spin loops check between bounded spins.
+
+    rclpy's own C-level handlers shut the context down from inside the signal; here a signal
+    that arrived while the node was starting or spinning left the process hanging in about 1 of
+    10 trials (SIGINT and SIGTERM both ignored from then on). Raising KeyboardInterrupt from a
+    Python handler instead ends the node at once, but at any bytecode, including inside the
+    recorder's write callback, where it can cut an MCAP record in half (test_recorder once read
+    back a truncated bag after a clean exit 0). A flag checked every :data:`SPIN_PERIOD` ends
+    the node within 0.1 s, between callbacks. The flag is a plain attribute, not a lock-taking
+    ``threading.Event`` (see :data:`_stop_signal`).
+
+    Until :func:`spin_until_stopped` starts, with ``interrupt_startup``, a signal raises
+    KeyboardInterrupt instead (nothing is half-written yet; building a node can take seconds,
+    e.g. importing torch), which :func:`run_node` turns into a clean exit 0.
+
+    Every stop is bounded: the first SIGINT/SIGTERM also arms a watchdog (a thread woken through
+    ``signal.set_wakeup_fd``, then ``faulthandler.dump_traceback_later``) that, if the process
+    is still alive :data:`STOP_LIMIT` seconds later, writes the stack of every thread to stderr
+    and exits with code 1: a hang then says where it is instead of waiting for SIGKILL.
+
+    SIGQUIT writes the stack of every thread to stderr (faulthandler, at C level, so it works
+    while the main thread is blocked in rcl or DDS): the launcher sends it to a node that did not
+    stop on SIGINT and SIGTERM, so its log shows where it hung.
+    """
+    global _stop_signal, _interrupt_startup, _watchdog_fds
+    faulthandler.register(signal.SIGQUIT, all_threads=True)
+    _stop_signal = None
+    _interrupt_startup = interrupt_startup
+    if _watchdog_fds is None:
+        read_fd, write_fd = os.pipe()
+        os.set_blocking(write_fd, False)
+        _watchdog_fds = (read_fd, write_fd)
+        threading.Thread(target=_stop_watchdog, args=(read_fd,), name="selftrig-stop-watchdog", daemon=True).start()
+    signal.signal(signal.SIGINT, _request_stop)
+    signal.signal(signal.SIGTERM, _request_stop)
+    signal.set_wakeup_fd(_watchdog_fds[1], warn_on_full_buffer=False)
+
+
+def init_without_signal_handlers(args: list[str] | None, *, interrupt_startup: bool = True) -> None:
+    install_stop_signals(interrupt_startup=interrupt_startup)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+
+
+def spin_until_stopped(executor, *, deadline: float = math.inf) -> None:
+    """Spin ``executor`` until SIGINT/SIGTERM, its context shuts down or ``deadline`` (monotonic).
+
+    Every wait is bounded by :data:`SPIN_PERIOD`; from here on a signal only sets the flag, so
+    it never interrupts a callback.
+    """
+    global _interrupt_startup
+    _interrupt_startup = False
+    if stop_requested():
+        return
+    while executor.context.ok() and not stop_requested():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return
+        executor.spin_once(timeout_sec=min(SPIN_PERIOD, remaining))
+
+
+def wait_for_all_acked(publishers, timeout: float) -> bool:
+    """Wait until every reliable reader acknowledged what ``publishers`` sent, at most ``timeout``
+    wall seconds in all, in slices of :data:`SPIN_PERIOD`; a SIGINT/SIGTERM ends the wait at once.
+
+    For waits inside a callback (the plant's last samples): ``publisher.wait_for_all_acked``
+    blocks in DDS and the stop flag is not looked at meanwhile. True when all were acknowledged.
+    """
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout
+    pending = list(publishers)
+    while pending and not stop_requested():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            break
+        if pending[0].wait_for_all_acked(Duration(seconds=min(SPIN_PERIOD, remaining))):
+            pending.pop(0)
+    return not pending
+
+
+def shutdown(executor, node) -> None:
+    """Tear down in the order rclpy itself uses (its global executor, ros2/demos' composition
+    demos): ``executor.shutdown()``, then the node, then the context; each step bounded.
+
+    ``executor.shutdown()`` destroys the executor's guard conditions (its wake-up and its SIGINT
+    guard condition) and drops its suspended callback generator. Without it they were left to
+    the garbage collector, and ``Executor.__del__`` runs ``self._sigint_gc.destroy()``: when the
+    collector finalised that guard condition first (the order of finalisers inside a reference
+    cycle is undefined, and the suspended generator makes the executor one), it raised
+    ``InvalidHandle: cannot use Destroyable because destruction was requested``, printed as
+    ``Exception ignored in: <function Executor.__del__ ...>``. Destroying the context here (not
+    at interpreter exit) also takes the DDS participant down while the stop watchdog watches.
+    """
+    global _interrupt_startup
+    _interrupt_startup = False
+    context = executor.context if executor is not None else rclpy.utilities.get_default_context()
+    if executor is not None:
+        executor.shutdown(timeout_sec=SPIN_PERIOD)
+    if node is not None:
+        node.destroy_node()
+    context.try_shutdown()
+    context.destroy()
+    # Everything with an effect outside the process is closed now. What is left is interpreter
+    # exit, whose final garbage collections walk every object torch created: 0.36-0.51 s of the
+    # 1 s a stop may take (measured on this 2-core machine, torch imported), 0.14-0.18 s when
+    # the survivors are frozen out of them.
+    gc.freeze()
+
+
+def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """The ros2/demos (demo_nodes_py, Jazzy) main skeleton; returns the process exit code.
+
+    SIGINT and SIGTERM end the spin loop between callbacks (:func:`install_stop_signals`), or
+    the start-up at once: a clean exit with code 0. :class:`RunComplete` raised from a callback
+    also ends the node with 0. Invalid parameters (:class:`ParameterError`) or other start-up
+    errors (model files, ...) are logged and give exit code 1.
+    """
+    node = executor = None
+    code = 0
+    try:
+        init_without_signal_handlers(args)
+        node = node_factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        spin_until_stopped(executor)
+    except (ExternalShutdownException, RunComplete, KeyboardInterrupt):
+        pass
+    except (SelftrigError, ValueError, OSError) as exc:
+        # The node's own name (its module is named after it): the node may not exist yet.
+        rclpy.logging.get_logger(node_factory.__module__.rsplit(".", 1)[-1]).error(f"{type(exc).__name__}: {exc}")
+        code = 1
+    finally:
+        shutdown(executor, node)
+    return code
