@@ -64,9 +64,9 @@ def record(workdir: Path, seconds: float, stop_signal: signal.Signals, signal_af
 
     def on_diagnostics(array):
         for status in array.status:
-            if status.name.endswith("recorder: bag"):
-                counts.update({kv.key.split(" ", 1)[1]: int(kv.value) for kv in status.values
-                               if kv.key.startswith("messages ")})
+            if status.name == "/recorder":
+                counts.update({"/" + kv.key.split("/", 1)[1]: int(kv.value) for kv in status.values
+                               if kv.key.startswith("received/")})
     try:
         with private_context(DOMAIN_ID) as ctx:
             node = rclpy.create_node("load_publisher", context=ctx)

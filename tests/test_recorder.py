@@ -56,9 +56,9 @@ def recorder_counts(diagnostics) -> dict[str, int]:
     counts = {}
     for array in diagnostics:
         for status in array.status:
-            if status.name.endswith("recorder: bag"):
-                counts = {kv.key.split(" ", 1)[1]: int(kv.value) for kv in status.values
-                          if kv.key.startswith("messages ")}
+            if status.name == "/recorder":  # nodes.diagnostics keys: received/<topic without the leading slash>
+                counts = {"/" + kv.key.split("/", 1)[1]: int(kv.value) for kv in status.values
+                          if kv.key.startswith("received/")}
     return counts
 
 

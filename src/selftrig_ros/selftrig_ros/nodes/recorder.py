@@ -11,7 +11,9 @@ topics : string array, default every topic of :data:`selftrig_ros.topics.TOPICS`
     by name (relative names resolve in the node's namespace); any other topic as
     ``name=package/msg/Type``.
 
-Publishes ``/diagnostics`` at 1 Hz: messages and payload bytes written per topic.
+Publishes ``/diagnostics`` at 1 Hz with the keys of every other node (nodes.diagnostics):
+``received/<topic>`` (messages written) and ``received_bytes/<topic>`` per topic (names as
+configured, without a leading slash), ``status/bag`` (the path).
 Stops cleanly on SIGINT and SIGTERM (rclpy's handlers for both, installed explicitly), closing the
 bag in ``finally``; exit code 0 then, 1 for rejected parameters or an existing bag path.
 """
@@ -24,7 +26,6 @@ import time
 from dataclasses import dataclass
 from typing import Sequence
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -35,11 +36,11 @@ from selftrig_ros.bagio import BagWriter, is_storable_type
 from selftrig_ros.core.errors import ConfigError, SelftrigError
 from selftrig_ros.nodes.messages import topic_qos
 from selftrig_ros.nodes.runtime import init_without_signal_handlers, shutdown, spin_until_stopped
+from selftrig_ros.nodes.diagnostics import Diagnostics
 from selftrig_ros.nodes.readiness import Readiness
 from selftrig_ros.topics import TOPICS, message_class, topic_spec, type_name_to_class_path
 
 NODE_NAME = "recorder"
-DIAGNOSTICS_PERIOD_S = 1.0
 # Deep enough to absorb a burst of a few hundred milliseconds at the >= 2 kHz the recorder
 # must sustain, so a slow disk flush does not drop reliable samples.
 QUEUE_DEPTH = 1000
@@ -126,10 +127,10 @@ class RecorderNode(Node):
         except (SelftrigError, ValueError):
             self.destroy_node()
             raise
+        self.diagnostics = Diagnostics(self)
+        self.diagnostics.set_status("bag", self.config.bag_path)
         # Last: the declaration lists every subscription (nodes.readiness).
-        self._readiness = Readiness(self)
-        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self._readiness = Readiness(self, diagnostics=self.diagnostics)
         self.get_logger().info(f"recording {len(self.config.topics)} topics into {self.config.bag_path}")
 
     def _read_parameters(self) -> RecorderConfig:
@@ -156,29 +157,15 @@ class RecorderNode(Node):
             self.bag_topics[selection.name] = bag_topic
             self.create_subscription(
                 message_class(selection.class_path), selection.name,
-                lambda data, topic=bag_topic: self._on_message(topic, data),
+                lambda data, topic=bag_topic, key=selection.name.lstrip("/"): self._on_message(topic, key, data),
                 topic_qos(selection.name, QUEUE_DEPTH, latched_depth=QUEUE_DEPTH), raw=True,
             )
 
-    def _on_message(self, bag_topic: str, data: bytes) -> None:
+    def _on_message(self, bag_topic: str, key: str, data: bytes) -> None:
         if self._writer is not None:
             self._writer.write(bag_topic, self.get_clock().now().nanoseconds, data)
-
-    def _publish_diagnostics(self) -> None:
-        if self._writer is None:
-            return
-        values = []
-        for topic, stats in self._writer.stats.items():
-            values.append(KeyValue(key=f"messages {topic}", value=str(stats.messages)))
-            values.append(KeyValue(key=f"bytes {topic}", value=str(stats.payload_bytes)))
-        total = sum(stats.messages for stats in self._writer.stats.values())
-        status = DiagnosticStatus(
-            level=DiagnosticStatus.OK, name=f"{self.get_name()}: bag", hardware_id=self.config.bag_path,
-            message=f"{total} messages written", values=values,
-        )
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self._diagnostics.publish(array)
+            self.diagnostics.received(key)
+            self.diagnostics.count(f"received_bytes/{key}", len(data))
 
     def close_bag(self) -> None:
         """Close the bag (footer + metadata.yaml); safe to call more than once."""
