@@ -77,7 +77,7 @@ def rss_growth(samples: list[tuple[float, int]]) -> dict:
 
 def window_cost(bag: Path, window: float) -> dict:
     """Realized discounted cost of the bag's first ``window`` sim seconds (selftrig report's computation)."""
-    from selftrig_ros.cli.report import read_series, tracking_errors
+    from selftrig_ros.bag_series import read_series, tracking_errors
     from selftrig_ros.core.problem import load_problem
     from selftrig_ros.core.realized_cost import hold_last, realized_cost
 

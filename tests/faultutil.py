@@ -206,7 +206,7 @@ def bag_metrics(bag: Path) -> dict:
     import numpy as np
 
     from selftrig_ros.bagio import read_bag
-    from selftrig_ros.cli.report import read_series, tracking_errors
+    from selftrig_ros.bag_series import read_series, tracking_errors
     from selftrig_ros.core.config import CostParams
     from selftrig_ros.core.realized_cost import hold_last, realized_cost
 
