@@ -39,7 +39,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -48,7 +48,7 @@ from selftrig_ros.core.bellman import BellmanOperator
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError
 from selftrig_ros.core.evaluation import Summary, _json_safe, evaluate, summarise
-from selftrig_ros.core.model import control_law, flow, wrap_angle
+from selftrig_ros.core.model import control_law, flow
 from selftrig_ros.core.policies import AdpPolicy, EventPolicy, PeriodicPolicy, TauMaxPolicy
 from selftrig_ros.core.reference_optimum import ClosedLoopResult, GridSpec, segment_closed_loop, solve
 from selftrig_ros.core.simulation import CASE_STUDY_INITIAL_ERROR, EpisodeConfig
