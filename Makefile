@@ -13,7 +13,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export ROS_LOG_DIR ?= $(CURDIR)/build/ros_log
 export MPLBACKEND := Agg
 
-.PHONY: setup demo test test-fast bench faults soak flake train clean
+.PHONY: setup lint demo test test-fast bench faults soak flake train clean
 
 setup: $(STAMP) $(WS_STAMP)
 
@@ -36,7 +36,11 @@ $(WS_STAMP): | build/.dir
 demo: setup
 	$(VENV)/bin/selftrig demo --out runs
 
-test: setup
+# Lint first (seconds): pyflakes-class errors (undefined names, unused imports) and syntax errors.
+lint: setup
+	$(VENV)/bin/ruff check --select F,E9 --line-length 120 src tests benchmarks scripts
+
+test: setup lint
 	$(PY) -m pytest tests -m "not faults_long"
 
 test-fast: setup
