@@ -101,12 +101,14 @@ def monte_carlo_band(policy: str, horizon: float, episodes: int, workdir: Path) 
             "low": summary["mean"] - 2 * summary["std"], "high": summary["mean"] + 2 * summary["std"]}
 
 
-def run(duration: float, rate: float, window: float, episodes: int, rss_period: float, policy: str) -> dict:
+def run(duration: float, rate: float, window: float, episodes: int, rss_period: float, policy: str,
+        keep: Path | None = None) -> dict:
     from selftrig_ros.launcher import GRAPH_NODES, Graph, run_overrides
     from selftrig_ros.streams import check_streams
 
-    with tempfile.TemporaryDirectory(prefix="bench_long_") as workdir:
-        workdir = Path(workdir)
+    with tempfile.TemporaryDirectory(prefix="bench_long_") as scratch:
+        workdir = Path(scratch) if keep is None else keep
+        workdir.mkdir(parents=True, exist_ok=True)
         bag = workdir / "bag"
         nodes = ("recorder",) + GRAPH_NODES
         graph = Graph(domain_id=DOMAIN_ID, log_dir=workdir / "logs", nodes=nodes,
@@ -125,6 +127,8 @@ def run(duration: float, rate: float, window: float, episodes: int, rss_period: 
         record["streams"] = {topic: {"expected": r.expected, "recorded": r.recorded, "repeated": r.repeated}
                              for topic, r in check.reports.items()}
         record["streams_complete"] = check.complete
+        record["incomplete"] = [r.describe() for r in check.reports.values() if not r.complete]
+        record["unscheduled_at_s"] = [t / 1e9 for t in check.unscheduled[:20]]
         record["repeated_samples"] = sum(r.repeated for r in check.reports.values())
         record["unscheduled_transmissions"] = len(check.unscheduled)
         record["rss"] = {name: rss_growth(samples) for name, samples in sampler.samples.items() if len(samples) >= 20}
@@ -145,10 +149,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rss-period", type=float, default=2.0, help="wall seconds between RSS samples")
     parser.add_argument("--policy", default="adp", choices=("adp", "tau_max"))
     parser.add_argument("--out", type=Path, default=None, help="JSON output (default: print only)")
+    parser.add_argument("--keep", type=Path, default=None, help="keep the bag and the logs in this new directory")
     args = parser.parse_args(argv)
+    if args.keep is not None and args.keep.exists():
+        parser.error(f"--keep {args.keep} exists")
     if not (args.duration > 0 and args.rate > 0 and 0 < args.window <= args.duration and args.episodes >= 2):
         parser.error("need duration, rate > 0, 0 < window <= duration and episodes >= 2")
-    record = run(args.duration, args.rate, args.window, args.episodes, args.rss_period, args.policy)
+    record = run(args.duration, args.rate, args.window, args.episodes, args.rss_period, args.policy, args.keep)
     text = json.dumps(record, indent=2)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -14,6 +14,24 @@ import importlib
 from typing import NamedTuple
 
 
+# The names, for code: nodes, tools and tests spell a topic through these, never as a literal.
+CLOCK = "/clock"
+DIAGNOSTICS = "/diagnostics"
+REFERENCE_POSE = "reference/pose"
+REFERENCE_TWIST = "reference/twist"
+ROBOT_POSE = "robot/pose"
+CMD_VEL = "cmd_vel"
+MEASUREMENT = "selftrig/measurement"
+REFERENCE_MEASUREMENT = "selftrig/reference_measurement"
+ESTIMATE = "selftrig/estimate"
+NEXT_TRANSMISSION = "selftrig/next_transmission"
+TAU = "selftrig/tau"
+TRANSMISSION_LOST = "selftrig/transmission_lost"
+TRUE_ERROR = "selftrig/true_error"
+PARTICLES = "selftrig/particles"
+READINESS = "selftrig/readiness"
+
+
 class TopicSpec(NamedTuple):
     """One row of the topic contract.
 
@@ -30,77 +48,77 @@ class TopicSpec(NamedTuple):
 
 
 TOPICS: dict[str, TopicSpec] = {
-    "/clock": TopicSpec(
+    CLOCK: TopicSpec(
         "rosgraph_msgs/msg/Clock", "rosgraph_msgs.msg.Clock",
         "plant_sim -> all: sim time at a fixed sim-time rate (use_sim_time on every node).",
     ),
-    "reference/pose": TopicSpec(
+    REFERENCE_POSE: TopicSpec(
         "geometry_msgs/msg/PoseStamped", "geometry_msgs.msg.PoseStamped",
         "reference_generator: ground-truth pose of R2 at a fixed rate (position [m], yaw quaternion).",
     ),
-    "reference/twist": TopicSpec(
+    REFERENCE_TWIST: TopicSpec(
         "geometry_msgs/msg/TwistStamped", "geometry_msgs.msg.TwistStamped",
         "reference_generator: true reference velocity w_p at a fixed rate "
         "(linear.x = v_r [m/s], angular.z = w_r [rad/s]).",
     ),
-    "robot/pose": TopicSpec(
+    ROBOT_POSE: TopicSpec(
         "geometry_msgs/msg/PoseStamped", "geometry_msgs.msg.PoseStamped",
         "plant_sim: ground-truth pose of R1 at a fixed rate (position [m], yaw quaternion).",
     ),
-    "cmd_vel": TopicSpec(
+    CMD_VEL: TopicSpec(
         "geometry_msgs/msg/TwistStamped", "geometry_msgs.msg.TwistStamped",
         "trigger_controller -> plant_sim: held input u once per transmission "
         "(linear.x = v [m/s], angular.z = w [rad/s]).",
     ),
-    "selftrig/measurement": TopicSpec(
+    MEASUREMENT: TopicSpec(
         "geometry_msgs/msg/Vector3Stamped", "geometry_msgs.msg.Vector3Stamped",
         "plant_sim sensor, only at transmissions: y_hat = x + nu in R1's body frame "
         "(x = x1 [m], y = x2 [m], z = x3 [rad]); the stamp is the transmission instant t_i.",
     ),
-    "selftrig/reference_measurement": TopicSpec(
+    REFERENCE_MEASUREMENT: TopicSpec(
         "geometry_msgs/msg/TwistStamped", "geometry_msgs.msg.TwistStamped",
         "plant_sim sensor, only at transmissions: w_hat_p (linear.x [m/s], angular.z [rad/s]), "
         "same stamp as selftrig/measurement.",
     ),
-    "selftrig/estimate": TopicSpec(
+    ESTIMATE: TopicSpec(
         "geometry_msgs/msg/PoseWithCovarianceStamped", "geometry_msgs.msg.PoseWithCovarianceStamped",
         "particle_filter, after each transmission: estimate of x (position.x = x1, position.y = x2, "
         "yaw = x3) with covariance.",
     ),
-    "selftrig/next_transmission": TopicSpec(
+    NEXT_TRANSMISSION: TopicSpec(
         "std_msgs/msg/Header", "std_msgs.msg.Header",
         "trigger_controller -> sensor, after each decision, latched: stamp = scheduled t_{i+1}.",
     ),
-    "selftrig/tau": TopicSpec(
+    TAU: TopicSpec(
         "geometry_msgs/msg/Vector3Stamped", "geometry_msgs.msg.Vector3Stamped",
         "trigger_controller, after each decision (inspection): stamp = t_i, x = chosen tau_i [s], "
         "y = tau_max(x_hat, w_hat_p) at that decision [s], z = tau_min [s]. A stamped type is used "
         "because std_msgs/Float64 carries no time.",
     ),
-    "selftrig/transmission_lost": TopicSpec(
+    TRANSMISSION_LOST: TopicSpec(
         "std_msgs/msg/Header", "std_msgs.msg.Header",
         "plant_sim -> particle_filter, trigger_controller: a transmission the link dropped "
         "(stamp = its instant t_i, frame_id = 'base_link'); stands for the receiver's deadline expiry, "
         "reported deterministically so that the filter predicts and the controller decides again.",
     ),
-    "selftrig/true_error": TopicSpec(
+    TRUE_ERROR: TopicSpec(
         "geometry_msgs/msg/Vector3Stamped", "geometry_msgs.msg.Vector3Stamped",
         "plant_sim, at every transmission instant (inspection, ground truth): x before noise in R1's "
         "body frame 'base_link' (x = x1 [m], y = x2 [m], z = x3 [rad]); stamp = t_i, also for lost ones.",
     ),
-    "selftrig/particles": TopicSpec(
+    PARTICLES: TopicSpec(
         "geometry_msgs/msg/PoseArray", "geometry_msgs.msg.PoseArray",
         "particle_filter, after each transmission when publish_particles is true (inspection): the first "
         "particles_max particles, position.x = x1, position.y = x2, yaw = x3; weights not carried.",
     ),
-    "selftrig/readiness": TopicSpec(
+    READINESS: TopicSpec(
         "diagnostic_msgs/msg/DiagnosticStatus", "diagnostic_msgs.msg.DiagnosticStatus",
         "every node of a run, latched, at start-up (nodes.readiness): name = the node, level OK when "
         "all its endpoints matched their declared peers, message = what it still waits for, values "
         "publishes / subscribes / ready_for (space-separated names) and, from plant_sim, state "
         "(waiting, go, running).",
     ),
-    "/diagnostics": TopicSpec(
+    DIAGNOSTICS: TopicSpec(
         "diagnostic_msgs/msg/DiagnosticArray", "diagnostic_msgs.msg.DiagnosticArray",
         "every node at 1 Hz: counters, latencies, rejects.",
     ),
@@ -108,7 +126,7 @@ TOPICS: dict[str, TopicSpec] = {
 
 #: Topics whose publisher is latched (transient-local durability): a late subscriber, e.g. the
 #: recorder, must request transient-local too to receive the last sample.
-LATCHED_TOPICS: frozenset[str] = frozenset({"selftrig/next_transmission", "selftrig/readiness"})
+LATCHED_TOPICS: frozenset[str] = frozenset({NEXT_TRANSMISSION, READINESS})
 
 
 def topic_spec(topic: str) -> TopicSpec:

@@ -11,6 +11,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from selftrig_ros.nodes.messages import topic_qos
+from selftrig_ros.topics import DIAGNOSTICS
 
 
 @dataclass
@@ -44,7 +45,7 @@ class Diagnostics:
         self._latency: dict[str, _Latency] = {}
         self._warning = ""
         self._last_warned: dict[str, float] = {}
-        self._publisher = node.create_publisher(DiagnosticArray, "/diagnostics", topic_qos("/diagnostics"))
+        self._publisher = node.create_publisher(DiagnosticArray, DIAGNOSTICS, topic_qos(DIAGNOSTICS))
         self._timer = node.create_timer(period, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def count(self, key: str, n: int = 1) -> None:

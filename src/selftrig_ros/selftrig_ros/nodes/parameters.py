@@ -18,8 +18,7 @@ from typing import Any, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -62,7 +61,8 @@ def _descriptor(field: dataclasses.Field) -> ParameterDescriptor:
         description += f" (one of: {', '.join(meta['choices'])})"
     descriptor = ParameterDescriptor(name=field.name, description=description, read_only=meta["read_only"])
     if isinstance(default, tuple):
-        descriptor.type = (Parameter.Type.STRING_ARRAY if isinstance(default[0], str) else Parameter.Type.DOUBLE_ARRAY).value
+        array = Parameter.Type.STRING_ARRAY if isinstance(default[0], str) else Parameter.Type.DOUBLE_ARRAY
+        descriptor.type = array.value
     else:
         descriptor.type = _ROS_TYPES[type(default)].value
     if meta["low"] is not None or meta["high"] is not None:

@@ -36,16 +36,29 @@ from std_msgs.msg import Header
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.particle_filter import FilterSettings, ParticleFilter
 from selftrig_ros.nodes.gate import MessageGate
-from selftrig_ros.nodes.messages import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, to_stamp, topic_qos, twist_values,
-                                         yaw_to_quaternion)
-from selftrig_ros.nodes.parameters import ConfiguredNode, param, ParameterError
-from selftrig_ros.nodes.runtime import run_node
+from selftrig_ros.nodes.messages import (
+    NS_PER_S,
+    REFERENCE_FRAME,
+    ROBOT_FRAME,
+    to_stamp,
+    topic_qos,
+    twist_values,
+    yaw_to_quaternion,
+)
+from selftrig_ros.nodes.parameters import ConfiguredNode, ParameterError, param
 from selftrig_ros.nodes.problem_params import explicit_parameters, node_problem
 from selftrig_ros.nodes.readiness import Readiness
+from selftrig_ros.nodes.runtime import run_node
+from selftrig_ros.topics import (
+    CMD_VEL,
+    ESTIMATE,
+    MEASUREMENT,
+    NEXT_TRANSMISSION,
+    PARTICLES,
+    REFERENCE_MEASUREMENT,
+    TRANSMISSION_LOST,
+)
 
-LOST_TOPIC = "selftrig/transmission_lost"
-SCHEDULE_TOPIC = "selftrig/next_transmission"
-PARTICLES_TOPIC = "selftrig/particles"
 _COV_INDEX = (0, 1, 5)  # x1, x2, x3 -> x, y, yaw of the 6x6 (x, y, z, roll, pitch, yaw) matrix
 
 
@@ -93,16 +106,16 @@ class ParticleFilterNode(ConfiguredNode):
         self._gate = MessageGate(self, self.diagnostics, max_future=cfg.max_future, max_age=cfg.max_age,
                                  on_time_reset=self._reset)
         self._reset("start")
-        self._estimate_pub = self.create_publisher(PoseWithCovarianceStamped, "selftrig/estimate",
-                                                   topic_qos("selftrig/estimate"))
-        self._particles_pub = self.create_publisher(PoseArray, PARTICLES_TOPIC, topic_qos(PARTICLES_TOPIC))
-        self.create_subscription(Vector3Stamped, "selftrig/measurement", self._on_measurement,
-                                 topic_qos("selftrig/measurement"))
-        self.create_subscription(TwistStamped, "selftrig/reference_measurement", self._on_reference,
-                                 topic_qos("selftrig/reference_measurement"))
-        self.create_subscription(Header, LOST_TOPIC, self._on_lost, topic_qos(LOST_TOPIC))
-        self.create_subscription(TwistStamped, "cmd_vel", self._on_cmd, topic_qos("cmd_vel"))
-        self.create_subscription(Header, SCHEDULE_TOPIC, self._on_schedule, topic_qos(SCHEDULE_TOPIC))
+        self._estimate_pub = self.create_publisher(PoseWithCovarianceStamped, ESTIMATE,
+                                                   topic_qos(ESTIMATE))
+        self._particles_pub = self.create_publisher(PoseArray, PARTICLES, topic_qos(PARTICLES))
+        self.create_subscription(Vector3Stamped, MEASUREMENT, self._on_measurement,
+                                 topic_qos(MEASUREMENT))
+        self.create_subscription(TwistStamped, REFERENCE_MEASUREMENT, self._on_reference,
+                                 topic_qos(REFERENCE_MEASUREMENT))
+        self.create_subscription(Header, TRANSMISSION_LOST, self._on_lost, topic_qos(TRANSMISSION_LOST))
+        self.create_subscription(TwistStamped, CMD_VEL, self._on_cmd, topic_qos(CMD_VEL))
+        self.create_subscription(Header, NEXT_TRANSMISSION, self._on_schedule, topic_qos(NEXT_TRANSMISSION))
         self._retry_timer = None
         self._readiness = Readiness(self, diagnostics=self.diagnostics)
 
@@ -129,13 +142,13 @@ class ParticleFilterNode(ConfiguredNode):
 
     def _on_measurement(self, msg: Vector3Stamped) -> None:
         v = msg.vector
-        stamp = self._gate.accept("selftrig/measurement", msg.header, (v.x, v.y, v.z), ROBOT_FRAME)
-        if stamp is not None and self._is_new(stamp, "selftrig/measurement"):
+        stamp = self._gate.accept(MEASUREMENT, msg.header, (v.x, v.y, v.z), ROBOT_FRAME)
+        if stamp is not None and self._is_new(stamp, MEASUREMENT):
             self._pending[stamp] = np.array([v.x, v.y, v.z])
             self._process()
 
     def _on_reference(self, msg: TwistStamped) -> None:
-        stamp = self._gate.accept("selftrig/reference_measurement", msg.header, twist_values(msg.twist),
+        stamp = self._gate.accept(REFERENCE_MEASUREMENT, msg.header, twist_values(msg.twist),
                                   REFERENCE_FRAME)
         if stamp is None:
             return
@@ -144,24 +157,24 @@ class ParticleFilterNode(ConfiguredNode):
             self._w_hat_prev, self._reference_due = w_hat, None
             self._process()
             self._prepare_next()
-        elif self._is_new(stamp, "selftrig/reference_measurement"):
+        elif self._is_new(stamp, REFERENCE_MEASUREMENT):
             self._references[stamp] = w_hat
 
     def _on_lost(self, msg: Header) -> None:
-        stamp = self._gate.accept(LOST_TOPIC, msg, (), ROBOT_FRAME)
-        if stamp is not None and self._is_new(stamp, LOST_TOPIC):
+        stamp = self._gate.accept(TRANSMISSION_LOST, msg, (), ROBOT_FRAME)
+        if stamp is not None and self._is_new(stamp, TRANSMISSION_LOST):
             self._pending[stamp] = None
             self._process()
 
     def _on_cmd(self, msg: TwistStamped) -> None:
-        stamp = self._gate.accept("cmd_vel", msg.header, twist_values(msg.twist), ROBOT_FRAME)
+        stamp = self._gate.accept(CMD_VEL, msg.header, twist_values(msg.twist), ROBOT_FRAME)
         if stamp is not None and stamp >= self._command[0]:
             self._command = (stamp, np.array([msg.twist.linear.x, msg.twist.angular.z]))
             self._process()
             self._prepare_next()
 
     def _on_schedule(self, msg: Header) -> None:
-        stamp = self._gate.accept(SCHEDULE_TOPIC, msg, (), None, allow_future=True)
+        stamp = self._gate.accept(NEXT_TRANSMISSION, msg, (), None, allow_future=True)
         if stamp is not None:
             self._schedule_ns = stamp
             self._prepare_next()
@@ -263,11 +276,11 @@ class ParticleFilterNode(ConfiguredNode):
         covariance[np.ix_(_COV_INDEX, _COV_INDEX)] = estimate.covariance
         msg.pose.covariance = covariance.ravel().tolist()
         self._estimate_pub.publish(msg)
-        self.diagnostics.published("selftrig/estimate")
+        self.diagnostics.published(ESTIMATE)
         if self.config.publish_particles:
             cloud = PoseArray(header=header, poses=[_pose(p) for p in self._filter.particles[: self.config.particles_max]])
             self._particles_pub.publish(cloud)
-            self.diagnostics.published(PARTICLES_TOPIC)
+            self.diagnostics.published(PARTICLES)
 
 
 def _pose(x: np.ndarray) -> Pose:

@@ -71,17 +71,37 @@ from std_msgs.msg import Header
 from selftrig_ros.core.config import NoiseModel
 from selftrig_ros.core.model import advance_pose, tracking_error
 from selftrig_ros.core.sensor import Sensor
-from selftrig_ros.nodes.readiness import GO, RUNNING, WAITING, Readiness
 from selftrig_ros.nodes.gate import MessageGate
-from selftrig_ros.nodes.messages import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, pose_values,
-                                         quaternion_to_yaw, to_stamp, topic_qos, twist_values, yaw_to_quaternion)
-from selftrig_ros.nodes.parameters import ConfiguredNode, param, ParameterError
-from selftrig_ros.nodes.runtime import run_node, RunComplete, wait_for_all_acked
+from selftrig_ros.nodes.messages import (
+    NS_PER_S,
+    REFERENCE_FRAME,
+    ROBOT_FRAME,
+    WORLD_FRAME,
+    pose_values,
+    quaternion_to_yaw,
+    to_stamp,
+    topic_qos,
+    twist_values,
+    yaw_to_quaternion,
+)
+from selftrig_ros.nodes.parameters import ConfiguredNode, ParameterError, param
+from selftrig_ros.nodes.readiness import GO, RUNNING, WAITING, Readiness
+from selftrig_ros.nodes.runtime import RunComplete, run_node, wait_for_all_acked
+from selftrig_ros.topics import (
+    CLOCK,
+    CMD_VEL,
+    MEASUREMENT,
+    NEXT_TRANSMISSION,
+    REFERENCE_MEASUREMENT,
+    REFERENCE_POSE,
+    REFERENCE_TWIST,
+    ROBOT_POSE,
+    TRANSMISSION_LOST,
+    TRUE_ERROR,
+)
 
-LOST_TOPIC = "selftrig/transmission_lost"
 #: Wall period of the start-up check [s] (the handshake's own evaluation runs every 0.05 s).
 STARTUP_PERIOD = 0.01
-TRUE_ERROR_TOPIC = "selftrig/true_error"
 
 
 @dataclass(frozen=True)
@@ -155,22 +175,22 @@ class PlantSim(ConfiguredNode):
 
         self._gate = MessageGate(self, self.diagnostics, max_future=cfg.max_future, max_age=cfg.max_age,
                                  now_ns=lambda: self.t_ns)
-        self._clock_pub = self.create_publisher(ClockMsg, "/clock", topic_qos("/clock"))
-        self._robot_pub = self.create_publisher(PoseStamped, "robot/pose", topic_qos("robot/pose"))
-        self._meas_pub = self.create_publisher(Vector3Stamped, "selftrig/measurement", topic_qos("selftrig/measurement"))
-        self._ref_meas_pub = self.create_publisher(TwistStamped, "selftrig/reference_measurement",
-                                                   topic_qos("selftrig/reference_measurement"))
-        self._lost_pub = self.create_publisher(Header, LOST_TOPIC, topic_qos(LOST_TOPIC))
-        self._truth_pub = self.create_publisher(Vector3Stamped, TRUE_ERROR_TOPIC, topic_qos(TRUE_ERROR_TOPIC))
-        self.create_subscription(TwistStamped, "cmd_vel", self._on_cmd, topic_qos("cmd_vel"))
+        self._clock_pub = self.create_publisher(ClockMsg, CLOCK, topic_qos(CLOCK))
+        self._robot_pub = self.create_publisher(PoseStamped, ROBOT_POSE, topic_qos(ROBOT_POSE))
+        self._meas_pub = self.create_publisher(Vector3Stamped, MEASUREMENT, topic_qos(MEASUREMENT))
+        self._ref_meas_pub = self.create_publisher(TwistStamped, REFERENCE_MEASUREMENT,
+                                                   topic_qos(REFERENCE_MEASUREMENT))
+        self._lost_pub = self.create_publisher(Header, TRANSMISSION_LOST, topic_qos(TRANSMISSION_LOST))
+        self._truth_pub = self.create_publisher(Vector3Stamped, TRUE_ERROR, topic_qos(TRUE_ERROR))
+        self.create_subscription(TwistStamped, CMD_VEL, self._on_cmd, topic_qos(CMD_VEL))
         # Latched, but a queue of 10: with depth 1 a second sample arriving before the callback ran
         # (any other publisher on the topic) would replace the controller's schedule unseen.
-        schedule_qos = topic_qos("selftrig/next_transmission")
+        schedule_qos = topic_qos(NEXT_TRANSMISSION)
         schedule_qos.depth = 10
-        self.create_subscription(Header, "selftrig/next_transmission", self._on_schedule, schedule_qos)
-        self.create_subscription(PoseStamped, "reference/pose", self._on_reference_pose, topic_qos("reference/pose"))
-        self.create_subscription(TwistStamped, "reference/twist", self._on_reference_twist,
-                                 topic_qos("reference/twist"))
+        self.create_subscription(Header, NEXT_TRANSMISSION, self._on_schedule, schedule_qos)
+        self.create_subscription(PoseStamped, REFERENCE_POSE, self._on_reference_pose, topic_qos(REFERENCE_POSE))
+        self.create_subscription(TwistStamped, REFERENCE_TWIST, self._on_reference_twist,
+                                 topic_qos(REFERENCE_TWIST))
         self._clock_step_ns = round(NS_PER_S / cfg.clock_rate)
         self._pose_step_ns = round(NS_PER_S / cfg.pose_rate)
         self._timer = self.create_timer(cfg.tick_period, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -199,11 +219,11 @@ class PlantSim(ConfiguredNode):
     # ------------------------------------------------------------------ subscriptions
 
     def _on_cmd(self, msg: TwistStamped) -> None:
-        stamp = self._gate.accept("cmd_vel", msg.header, twist_values(msg.twist), ROBOT_FRAME)
+        stamp = self._gate.accept(CMD_VEL, msg.header, twist_values(msg.twist), ROBOT_FRAME)
         if stamp is None:
             return
         if stamp < self._u_stamp_ns:
-            self._gate.reject("cmd_vel", "superseded", f"stamp {stamp} older than the applied command")
+            self._gate.reject(CMD_VEL, "superseded", f"stamp {stamp} older than the applied command")
             return
         self.u = np.array([msg.twist.linear.x, msg.twist.angular.z])
         self._u_stamp_ns = stamp
@@ -218,7 +238,7 @@ class PlantSim(ConfiguredNode):
         self._end_wait()
 
     def _on_schedule(self, msg: Header) -> None:
-        stamp = self._gate.accept("selftrig/next_transmission", msg, (), None, allow_future=True)
+        stamp = self._gate.accept(NEXT_TRANSMISSION, msg, (), None, allow_future=True)
         if stamp is None:
             return
         if self._phase == "startup" and stamp == 0:
@@ -226,7 +246,7 @@ class PlantSim(ConfiguredNode):
             self._schedule_ns = 0
             return
         if self.last_tx_ns is None or stamp <= self.last_tx_ns:
-            self._gate.reject("selftrig/next_transmission", "not_after_last_transmission",
+            self._gate.reject(NEXT_TRANSMISSION, "not_after_last_transmission",
                               f"stamp {stamp / NS_PER_S:.6f} s")
             return
         self._schedule_ns = stamp
@@ -239,13 +259,13 @@ class PlantSim(ConfiguredNode):
         self._end_wait()
 
     def _on_reference_pose(self, msg: PoseStamped) -> None:
-        stamp = self._gate.accept("reference/pose", msg.header, pose_values(msg.pose), WORLD_FRAME)
+        stamp = self._gate.accept(REFERENCE_POSE, msg.header, pose_values(msg.pose), WORLD_FRAME)
         if stamp is not None:
             pose = (msg.pose.position.x, msg.pose.position.y, quaternion_to_yaw(msg.pose.orientation))
             self._pair_reference(stamp, pose=np.array(pose))
 
     def _on_reference_twist(self, msg: TwistStamped) -> None:
-        stamp = self._gate.accept("reference/twist", msg.header, twist_values(msg.twist), REFERENCE_FRAME)
+        stamp = self._gate.accept(REFERENCE_TWIST, msg.header, twist_values(msg.twist), REFERENCE_FRAME)
         if stamp is not None:
             self._pair_reference(stamp, twist=np.array([msg.twist.linear.x, msg.twist.angular.z]))
 
@@ -428,15 +448,15 @@ class PlantSim(ConfiguredNode):
             self._lost_pub.publish(Header(stamp=stamp, frame_id=ROBOT_FRAME))
             self.diagnostics.count("transmissions_lost")
         else:
-            self._publish_vector(self._meas_pub, "selftrig/measurement", stamp, transmission.measurement)
+            self._publish_vector(self._meas_pub, MEASUREMENT, stamp, transmission.measurement)
             ref = TwistStamped()
             ref.header.stamp = stamp
             ref.header.frame_id = REFERENCE_FRAME
             ref.twist.linear.x, ref.twist.angular.z = (float(v) for v in transmission.reference_measurement)
             self._ref_meas_pub.publish(ref)
-            self.diagnostics.published("selftrig/reference_measurement")
+            self.diagnostics.published(REFERENCE_MEASUREMENT)
         truth = tracking_error(self.pose[None, :], pose_r2[None, :])[0]
-        self._publish_vector(self._truth_pub, TRUE_ERROR_TOPIC, stamp, truth)
+        self._publish_vector(self._truth_pub, TRUE_ERROR, stamp, truth)
         self.diagnostics.count("transmissions")
         if self._watchdog_ns is None and not self.watchdog_stopped:
             self._watchdog_ns = t_i + round(self.config.watchdog_timeout * NS_PER_S)
@@ -469,7 +489,7 @@ class PlantSim(ConfiguredNode):
         (msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z,
          msg.pose.orientation.w) = yaw_to_quaternion(float(self.pose[2]))
         self._robot_pub.publish(msg)
-        self.diagnostics.published("robot/pose")
+        self.diagnostics.published(ROBOT_POSE)
 
     def _finish(self) -> None:
         self._publish_clock()

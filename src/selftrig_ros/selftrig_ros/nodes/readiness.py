@@ -52,10 +52,10 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from selftrig_ros.nodes.messages import topic_qos
+from selftrig_ros.topics import DIAGNOSTICS, READINESS
 
-READINESS_TOPIC = "selftrig/readiness"
 #: Endpoints every rclpy node has, or that no run depends on.
-_INFRASTRUCTURE = ("/rosout", "/parameter_events", "/diagnostics")
+_INFRASTRUCTURE = ("/rosout", "/parameter_events", DIAGNOSTICS)
 #: Wall period of the start-up evaluation [s]: matching takes tens of milliseconds.
 EVALUATION_PERIOD = 0.05
 WAITING, GO, RUNNING = "waiting", "go", "running"
@@ -183,9 +183,9 @@ class Readiness:
         self.declarations: dict[str, Declaration] = {}
         self._published: Declaration | None = None
         # Latched (topics.LATCHED_TOPICS): a node that joins late receives every node's last sample.
-        self._publisher = node.create_publisher(DiagnosticStatus, READINESS_TOPIC, topic_qos(READINESS_TOPIC))
-        self._subscription = node.create_subscription(DiagnosticStatus, READINESS_TOPIC, self._on_declaration,
-                                                      topic_qos(READINESS_TOPIC, latched_depth=_READER_DEPTH))
+        self._publisher = node.create_publisher(DiagnosticStatus, READINESS, topic_qos(READINESS))
+        self._subscription = node.create_subscription(DiagnosticStatus, READINESS, self._on_declaration,
+                                                      topic_qos(READINESS, latched_depth=_READER_DEPTH))
         self._timer = node.create_timer(EVALUATION_PERIOD, self.evaluate, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.evaluate()
 
@@ -197,7 +197,7 @@ class Readiness:
     def _endpoints(self, endpoints) -> list:
         own = (self._publisher, self._subscription)
         return [e for e in endpoints if e not in own and e.topic_name not in _INFRASTRUCTURE
-                and not e.topic_name.endswith("/" + READINESS_TOPIC)]
+                and not e.topic_name.endswith("/" + READINESS)]
 
     def evaluate(self) -> None:
         """Recount this node's matches against the declarations and publish its sample if it changed."""
@@ -239,7 +239,7 @@ class Readiness:
             declaration = Declaration.from_message(msg)
         except ValueError as exc:
             if self._diagnostics is not None:
-                self._diagnostics.rejected(READINESS_TOPIC, "malformed", str(exc))
+                self._diagnostics.rejected(READINESS, "malformed", str(exc))
             return
         if declaration.name == self.name:
             return

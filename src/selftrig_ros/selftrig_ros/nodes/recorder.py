@@ -34,10 +34,10 @@ from rclpy.parameter import Parameter
 
 from selftrig_ros.bagio import BagWriter, is_storable_type
 from selftrig_ros.core.errors import ConfigError, SelftrigError
-from selftrig_ros.nodes.messages import topic_qos
-from selftrig_ros.nodes.runtime import init_without_signal_handlers, shutdown, spin_until_stopped
 from selftrig_ros.nodes.diagnostics import Diagnostics
+from selftrig_ros.nodes.messages import topic_qos
 from selftrig_ros.nodes.readiness import Readiness
+from selftrig_ros.nodes.runtime import init_without_signal_handlers, shutdown, spin_until_stopped
 from selftrig_ros.topics import TOPICS, message_class, topic_spec, type_name_to_class_path
 
 NODE_NAME = "recorder"

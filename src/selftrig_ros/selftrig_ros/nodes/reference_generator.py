@@ -17,9 +17,10 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 
 from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory
 from selftrig_ros.nodes.messages import NS_PER_S, REFERENCE_FRAME, WORLD_FRAME, to_stamp, topic_qos, yaw_to_quaternion
-from selftrig_ros.nodes.parameters import ConfiguredNode, param, ParameterError
-from selftrig_ros.nodes.runtime import run_node
+from selftrig_ros.nodes.parameters import ConfiguredNode, ParameterError, param
 from selftrig_ros.nodes.readiness import Readiness
+from selftrig_ros.nodes.runtime import run_node
+from selftrig_ros.topics import REFERENCE_POSE, REFERENCE_TWIST
 
 _CASE = ReferenceSchedule.case_study()
 
@@ -62,8 +63,8 @@ class ReferenceGenerator(ConfiguredNode):
                                  "sim time from t = 0 (plant_sim's /clock); on the wall clock the trajectory would "
                                  "start at the Unix epoch; set use_sim_time true")
         self._trajectory = self.config.trajectory()
-        self._pose_pub = self.create_publisher(PoseStamped, "reference/pose", topic_qos("reference/pose"))
-        self._twist_pub = self.create_publisher(TwistStamped, "reference/twist", topic_qos("reference/twist"))
+        self._pose_pub = self.create_publisher(PoseStamped, REFERENCE_POSE, topic_qos(REFERENCE_POSE))
+        self._twist_pub = self.create_publisher(TwistStamped, REFERENCE_TWIST, topic_qos(REFERENCE_TWIST))
         self._period_ns = round(NS_PER_S / self.config.rate)
         self._next_sample = 1  # index k of the next grid sample k * period to publish (0 is the initial one)
         self._timer = self.create_timer(1.0 / self.config.rate, self._publish_now)
@@ -118,8 +119,8 @@ class ReferenceGenerator(ConfiguredNode):
         # Twist first: a subscriber pairing the two by stamp then has both when the pose arrives.
         self._twist_pub.publish(twist_msg)
         self._pose_pub.publish(pose_msg)
-        self.diagnostics.published("reference/pose")
-        self.diagnostics.published("reference/twist")
+        self.diagnostics.published(REFERENCE_POSE)
+        self.diagnostics.published(REFERENCE_TWIST)
 
 
 def main(args=None) -> int:

@@ -33,14 +33,22 @@ from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ModelFileError
 from selftrig_ros.core.policies import held_input, make_policy
 from selftrig_ros.nodes.gate import MessageGate
-from selftrig_ros.nodes.messages import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, pose_values, quaternion_to_yaw,
-                                         to_stamp, topic_qos, twist_values)
-from selftrig_ros.nodes.parameters import ConfiguredNode, param, ParameterError
-from selftrig_ros.nodes.runtime import run_node
+from selftrig_ros.nodes.messages import (
+    NS_PER_S,
+    REFERENCE_FRAME,
+    ROBOT_FRAME,
+    pose_values,
+    quaternion_to_yaw,
+    to_stamp,
+    topic_qos,
+    twist_values,
+)
+from selftrig_ros.nodes.parameters import ConfiguredNode, ParameterError, param
 from selftrig_ros.nodes.problem_params import explicit_parameters, node_problem
 from selftrig_ros.nodes.readiness import Readiness
+from selftrig_ros.nodes.runtime import run_node
+from selftrig_ros.topics import CMD_VEL, ESTIMATE, NEXT_TRANSMISSION, REFERENCE_MEASUREMENT, TAU, TRANSMISSION_LOST
 
-LOST_TOPIC = "selftrig/transmission_lost"
 _CHECKED = "; when given it must agree with the problem (else the node refuses to start)"
 
 
@@ -153,15 +161,15 @@ class TriggerController(ConfiguredNode):
         self._gate = MessageGate(self, self.diagnostics, max_future=cfg.max_future, max_age=cfg.max_age,
                                  on_time_reset=self._reset)
         self._reset("start")
-        self._cmd_pub = self.create_publisher(TwistStamped, "cmd_vel", topic_qos("cmd_vel"))
-        self._tau_pub = self.create_publisher(Vector3Stamped, "selftrig/tau", topic_qos("selftrig/tau"))
-        self._schedule_pub = self.create_publisher(Header, "selftrig/next_transmission",
-                                                   topic_qos("selftrig/next_transmission"))
-        self.create_subscription(PoseWithCovarianceStamped, "selftrig/estimate", self._on_estimate,
-                                 topic_qos("selftrig/estimate"))
-        self.create_subscription(TwistStamped, "selftrig/reference_measurement", self._on_reference,
-                                 topic_qos("selftrig/reference_measurement"))
-        self.create_subscription(Header, LOST_TOPIC, self._on_lost, topic_qos(LOST_TOPIC))
+        self._cmd_pub = self.create_publisher(TwistStamped, CMD_VEL, topic_qos(CMD_VEL))
+        self._tau_pub = self.create_publisher(Vector3Stamped, TAU, topic_qos(TAU))
+        self._schedule_pub = self.create_publisher(Header, NEXT_TRANSMISSION,
+                                                   topic_qos(NEXT_TRANSMISSION))
+        self.create_subscription(PoseWithCovarianceStamped, ESTIMATE, self._on_estimate,
+                                 topic_qos(ESTIMATE))
+        self.create_subscription(TwistStamped, REFERENCE_MEASUREMENT, self._on_reference,
+                                 topic_qos(REFERENCE_MEASUREMENT))
+        self.create_subscription(Header, TRANSMISSION_LOST, self._on_lost, topic_qos(TRANSMISSION_LOST))
         self._readiness = Readiness(self, diagnostics=self.diagnostics, on_go=self._publish_initial_schedule)
 
     def check_parameters(self, config: ControllerParams) -> None:
@@ -202,31 +210,31 @@ class TriggerController(ConfiguredNode):
 
     def _publish_initial_schedule(self) -> None:
         self._schedule_pub.publish(Header(stamp=to_stamp(0), frame_id=""))
-        self.diagnostics.published("selftrig/next_transmission")
+        self.diagnostics.published(NEXT_TRANSMISSION)
         self.get_logger().info("go: initial schedule (t = 0) published")
 
     # ------------------------------------------------------------------ subscriptions
 
     def _on_estimate(self, msg: PoseWithCovarianceStamped) -> None:
         pose = msg.pose.pose
-        stamp = self._gate.accept("selftrig/estimate", msg.header, pose_values(pose) + tuple(msg.pose.covariance),
+        stamp = self._gate.accept(ESTIMATE, msg.header, pose_values(pose) + tuple(msg.pose.covariance),
                                   ROBOT_FRAME)
-        if stamp is None or not self._is_new(stamp, "selftrig/estimate"):
+        if stamp is None or not self._is_new(stamp, ESTIMATE):
             return
         self._estimates[stamp] = np.array([pose.position.x, pose.position.y, quaternion_to_yaw(pose.orientation)])
         self._decide_ready()
 
     def _on_reference(self, msg: TwistStamped) -> None:
-        stamp = self._gate.accept("selftrig/reference_measurement", msg.header, twist_values(msg.twist),
+        stamp = self._gate.accept(REFERENCE_MEASUREMENT, msg.header, twist_values(msg.twist),
                                   REFERENCE_FRAME)
-        if stamp is None or not self._is_new(stamp, "selftrig/reference_measurement"):
+        if stamp is None or not self._is_new(stamp, REFERENCE_MEASUREMENT):
             return
         self._references[stamp] = np.array([msg.twist.linear.x, msg.twist.angular.z])
         self._decide_ready()
 
     def _on_lost(self, msg: Header) -> None:
-        stamp = self._gate.accept(LOST_TOPIC, msg, (), ROBOT_FRAME)
-        if stamp is not None and self._is_new(stamp, LOST_TOPIC):
+        stamp = self._gate.accept(TRANSMISSION_LOST, msg, (), ROBOT_FRAME)
+        if stamp is not None and self._is_new(stamp, TRANSMISSION_LOST):
             self._lost.add(stamp)
             self._decide_ready()
 
@@ -261,19 +269,19 @@ class TriggerController(ConfiguredNode):
         cmd.header.stamp, cmd.header.frame_id = header_stamp, ROBOT_FRAME
         cmd.twist.linear.x, cmd.twist.angular.z = float(u[0]), float(u[1])
         self._cmd_pub.publish(cmd)
-        self.diagnostics.published("cmd_vel")
+        self.diagnostics.published(CMD_VEL)
         started = time.perf_counter()
         decision = self.policy.decide(estimate, w_hat)
         self.diagnostics.latency("decide_wall", time.perf_counter() - started)
         if not (math.isfinite(decision.tau) and decision.tau > 0):
-            self._gate.reject("selftrig/estimate", "policy_output_invalid", f"tau={decision.tau!r}")
+            self._gate.reject(ESTIMATE, "policy_output_invalid", f"tau={decision.tau!r}")
             return
         tau_msg = Vector3Stamped()
         tau_msg.header.stamp = header_stamp
         tau_msg.vector.x, tau_msg.vector.y, tau_msg.vector.z = decision.tau, decision.tau_max, self._problem.tau_min
         self._tau_pub.publish(tau_msg)
         self._schedule_pub.publish(Header(stamp=to_stamp(stamp + round(decision.tau * NS_PER_S)), frame_id=""))
-        for topic in ("selftrig/tau", "selftrig/next_transmission"):
+        for topic in (TAU, NEXT_TRANSMISSION):
             self.diagnostics.published(topic)
         self.diagnostics.set_status("last_expected_cost", f"{decision.expected_cost:.6g}")
 
