@@ -17,7 +17,7 @@ export MPLBACKEND := Agg
 
 setup: $(STAMP) $(WS_STAMP)
 
-$(STAMP): requirements.txt
+$(STAMP): requirements.txt $(PKG)/setup.py
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (the pinned wheels need CPython 3.11)"; exit 1; }
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt

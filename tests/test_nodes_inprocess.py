@@ -603,6 +603,7 @@ def test_params_yaml_matches_the_node_parameters_and_launch_file_compiles():
     from selftrig_ros.nodes.particle_filter import FilterParams
     from selftrig_ros.nodes.plant_sim import PlantParams
     from selftrig_ros.nodes.reference_generator import ReferenceParams
+    from selftrig_ros.nodes.robot_bridge import BridgeParams
     from selftrig_ros.nodes.trigger_controller import ControllerParams
 
     package = Path(__file__).resolve().parents[1] / "src" / "selftrig_ros"
@@ -612,7 +613,8 @@ def test_params_yaml_matches_the_node_parameters_and_launch_file_compiles():
 
     sections = yaml.safe_load((package / "config" / "selftrig.yaml").read_text())
     for node, params in (("plant_sim", PlantParams), ("reference_generator", ReferenceParams),
-                         ("particle_filter", FilterParams), ("trigger_controller", ControllerParams)):
+                         ("particle_filter", FilterParams), ("trigger_controller", ControllerParams),
+                         ("robot_bridge", BridgeParams)):
         values = dict(sections[f"/**/{node}"]["ros__parameters"])
         # rclpy's own parameter: sim time everywhere but in the plant, which owns it.
         assert values.pop("use_sim_time", False) is (node != "plant_sim"), node

@@ -11,6 +11,7 @@ NODE_EXECUTABLES = {
     "particle_filter": "selftrig_ros.nodes.particle_filter:main",
     "trigger_controller": "selftrig_ros.nodes.trigger_controller:main",
     "recorder": "selftrig_ros.nodes.recorder:main",
+    "robot_bridge": "selftrig_ros.nodes.robot_bridge:main",
 }
 
 setup(

@@ -83,6 +83,18 @@
     max_age: 5.0
     max_future: 0.05
 
+/**/robot_bridge:                 # in place of plant_sim, for a robot that publishes nav_msgs/Odometry
+  ros__parameters:
+    use_sim_time: true             # the simulator's /clock; false on a real robot (wall clock)
+    odom_topic: "odom"
+    robot_cmd_topic: "diff_drive_controller/cmd_vel"
+    odom_max_age: 0.5              # [s]
+    fallback_interval: 0.1         # [s]
+    participants: ["reference_generator", "particle_filter", "trigger_controller"]
+    startup_timeout: 60.0
+    max_age: 5.0
+    max_future: 0.05
+
 /**/recorder:
   ros__parameters:
     use_sim_time: true             # log times in sim time; bag_path (and topics) come from the launcher

@@ -29,6 +29,9 @@ from typing import Any, Mapping
 from selftrig_ros.core.errors import SelftrigError
 
 GRAPH_NODES = ("reference_generator", "plant_sim", "particle_filter", "trigger_controller")
+#: The nodes that coordinate the start-up handshake: plant_sim (a simulated robot, which also
+#: ends the run) or robot_bridge (any robot's odometry; the run ends when it is stopped).
+COORDINATORS = ("plant_sim", "robot_bridge")
 REALTIME_NODES = ("particle_filter", "trigger_controller")
 PACKAGE = "selftrig_ros"
 
@@ -164,8 +167,10 @@ class Graph:
         unknown = sorted(set(overrides or {}) - set(nodes))
         if unknown:
             raise LaunchError(f"overrides for nodes that are not started: {', '.join(unknown)}")
-        if "plant_sim" not in nodes:
-            raise LaunchError("the graph needs plant_sim (it owns sim time and ends the run)")
+        coordinators = [n for n in COORDINATORS if n in nodes]
+        if len(coordinators) != 1:
+            raise LaunchError(f"the graph needs exactly one of {', '.join(COORDINATORS)} (it starts the run), "
+                              f"got {coordinators or 'none'}")
         if not 0 <= realtime_priority <= 99:
             raise LaunchError(f"realtime_priority must be 0 (off) or a SCHED_FIFO priority 1..99, "
                               f"got {realtime_priority!r}")
@@ -174,8 +179,8 @@ class Graph:
         self.log_dir = Path(log_dir)
         self.overrides = {name: dict(values) for name, values in (overrides or {}).items()}
         self.nodes = tuple(nodes)
-        self.overrides.setdefault("plant_sim", {}).setdefault(
-            "participants", [n for n in self.nodes if n != "plant_sim"] + list(observers))
+        self.overrides.setdefault(coordinators[0], {}).setdefault(
+            "participants", [n for n in self.nodes if n != coordinators[0]] + list(observers))
         self.stop_timeout = stop_timeout
         self.processes: dict[str, NodeProcess] = {}
         self._started = 0.0
@@ -220,6 +225,8 @@ class Graph:
 
     def wait(self, timeout: float) -> GraphResult:
         """Wait until the plant exits (or a node dies, or ``timeout`` wall seconds), then stop all."""
+        if "plant_sim" not in self.processes:
+            raise LaunchError("wait() needs plant_sim, which ends the run; stop a robot_bridge graph with stop()")
         problems: list[str] = []
         deadline = time.monotonic() + timeout
         plant = self.processes["plant_sim"].process

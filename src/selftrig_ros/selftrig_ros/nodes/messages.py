@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 
@@ -23,6 +24,14 @@ NS_PER_S = 1_000_000_000
 #: error domain is +-100 m, a 3600 s run at 2 m/s covers 7200 m); beyond it a value is garbage
 #: that would overflow the exact flow (sin/cos of huge angles, inf poses) downstream.
 MAX_ABS_VALUE = 1e6
+
+
+#: Writer history of the grid streams (/clock, robot/pose, reference/*). A reliable keep-last
+#: writer keeps only its last ``depth`` samples for a reader that has not acknowledged them: at
+#: 10x, /clock runs at 1 kHz of wall time, so the default depth of 10 lost every sample of a
+#: recorder stall longer than 10 ms (a one-hour run lost 198 of 360001 /clock samples that way,
+#: every other topic complete). 2000 samples hold 0.5 s of /clock at 40x.
+GRID_STREAM_DEPTH = 2000
 
 
 def topic_qos(topic: str, depth: int = 10, latched_depth: int = 1) -> QoSProfile:
@@ -72,3 +81,30 @@ def pose_values(pose) -> tuple[float, ...]:
 def twist_values(twist) -> tuple[float, ...]:
     """Every float of a geometry_msgs/Twist."""
     return twist.linear.x, twist.linear.y, twist.linear.z, twist.angular.x, twist.angular.y, twist.angular.z
+
+
+class ReferencePairs:
+    """Pairs reference/pose and reference/twist samples by stamp; keeps the newest complete sample.
+
+    The generator publishes the two halves of a sample with one stamp (twist first); a receiver
+    needs both: R2's pose is extrapolated along its arc with the twist of the same instant.
+    """
+
+    def __init__(self) -> None:
+        self.latest: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp [ns], pose (3,), twist (2,))
+        self._halves: dict[int, dict] = {}
+
+    def add(self, stamp: int, *, pose: np.ndarray | None = None, twist: np.ndarray | None = None) -> bool:
+        """Store one half; True when it completed a sample that is now :attr:`latest`."""
+        entry = self._halves.setdefault(stamp, {})
+        entry.update({k: v for k, v in (("pose", pose), ("twist", twist)) if v is not None})
+        if "pose" not in entry or "twist" not in entry:
+            return False
+        del self._halves[stamp]
+        # Unpaired halves older than a complete sample will never be used.
+        for old in [s for s in self._halves if s < stamp]:
+            del self._halves[old]
+        if self.latest is not None and stamp < self.latest[0]:
+            return False
+        self.latest = (stamp, entry["pose"], entry["twist"])
+        return True

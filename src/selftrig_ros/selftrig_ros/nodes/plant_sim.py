@@ -73,10 +73,12 @@ from selftrig_ros.core.model import advance_pose, tracking_error
 from selftrig_ros.core.sensor import Sensor
 from selftrig_ros.nodes.gate import MessageGate
 from selftrig_ros.nodes.messages import (
+    GRID_STREAM_DEPTH,
     NS_PER_S,
     REFERENCE_FRAME,
     ROBOT_FRAME,
     WORLD_FRAME,
+    ReferencePairs,
     pose_values,
     quaternion_to_yaw,
     to_stamp,
@@ -156,8 +158,7 @@ class PlantSim(ConfiguredNode):
         self._clock_published_ns = -1
         self.u = np.zeros(2)
         self._u_stamp_ns = -1
-        self._reference: tuple[int, np.ndarray, np.ndarray] | None = None
-        self._pending_reference: dict[int, dict] = {}
+        self._references = ReferencePairs()
         self._schedule_ns: int | None = None
         self._startup_schedule = False
         self.last_tx_ns: int | None = None
@@ -175,8 +176,8 @@ class PlantSim(ConfiguredNode):
 
         self._gate = MessageGate(self, self.diagnostics, max_future=cfg.max_future, max_age=cfg.max_age,
                                  now_ns=lambda: self.t_ns)
-        self._clock_pub = self.create_publisher(ClockMsg, CLOCK, topic_qos(CLOCK))
-        self._robot_pub = self.create_publisher(PoseStamped, ROBOT_POSE, topic_qos(ROBOT_POSE))
+        self._clock_pub = self.create_publisher(ClockMsg, CLOCK, topic_qos(CLOCK, GRID_STREAM_DEPTH))
+        self._robot_pub = self.create_publisher(PoseStamped, ROBOT_POSE, topic_qos(ROBOT_POSE, GRID_STREAM_DEPTH))
         self._meas_pub = self.create_publisher(Vector3Stamped, MEASUREMENT, topic_qos(MEASUREMENT))
         self._ref_meas_pub = self.create_publisher(TwistStamped, REFERENCE_MEASUREMENT,
                                                    topic_qos(REFERENCE_MEASUREMENT))
@@ -262,24 +263,14 @@ class PlantSim(ConfiguredNode):
         stamp = self._gate.accept(REFERENCE_POSE, msg.header, pose_values(msg.pose), WORLD_FRAME)
         if stamp is not None:
             pose = (msg.pose.position.x, msg.pose.position.y, quaternion_to_yaw(msg.pose.orientation))
-            self._pair_reference(stamp, pose=np.array(pose))
+            if self._references.add(stamp, pose=np.array(pose)):
+                self._end_wait()
 
     def _on_reference_twist(self, msg: TwistStamped) -> None:
         stamp = self._gate.accept(REFERENCE_TWIST, msg.header, twist_values(msg.twist), REFERENCE_FRAME)
         if stamp is not None:
-            self._pair_reference(stamp, twist=np.array([msg.twist.linear.x, msg.twist.angular.z]))
-
-    def _pair_reference(self, stamp: int, **part) -> None:
-        entry = self._pending_reference.setdefault(stamp, {})
-        entry.update(part)
-        if "pose" in entry and "twist" in entry:
-            del self._pending_reference[stamp]
-            if self._reference is None or stamp >= self._reference[0]:
-                self._reference = (stamp, entry["pose"], entry["twist"])
+            if self._references.add(stamp, twist=np.array([msg.twist.linear.x, msg.twist.angular.z])):
                 self._end_wait()
-            # Unpaired halves older than a complete sample will never be used.
-            for old in [s for s in self._pending_reference if s < stamp]:
-                del self._pending_reference[old]
 
     # ------------------------------------------------------------------ simulation
 
@@ -322,7 +313,7 @@ class PlantSim(ConfiguredNode):
                 self.get_logger().info(f"every participant matched ({', '.join(self.config.participants)}): go")
                 readiness.set_state(GO)
         if readiness.state == GO:
-            if self._reference is None:
+            if self._references.latest is None:
                 missing.append("the reference sample at t = 0")
             if not self._startup_schedule:
                 missing.append("the controller's initial schedule (selftrig/next_transmission, stamp 0)")
@@ -372,9 +363,9 @@ class PlantSim(ConfiguredNode):
         return True
 
     def _reference_fresh(self) -> bool:
-        if self._reference is None:
+        if self._references.latest is None:
             return False
-        age = self.t_ns - self._reference[0]
+        age = self.t_ns - self._references.latest[0]
         return age < round(self.config.reference_max_age * NS_PER_S) or self.config.reference_max_age == 0.0
 
     def _next_grid(self, step_ns: int) -> int:
@@ -424,7 +415,7 @@ class PlantSim(ConfiguredNode):
 
     def _reference_pose_now(self) -> tuple[np.ndarray, np.ndarray]:
         """R2's pose at the current sim time, extrapolated along the latest sample's arc, and its twist."""
-        stamp, pose, twist = self._reference
+        stamp, pose, twist = self._references.latest
         dt = (self.t_ns - stamp) / NS_PER_S
         return advance_pose(pose[None, :], twist[None, :], np.array([dt]))[0], twist
 
@@ -437,7 +428,7 @@ class PlantSim(ConfiguredNode):
         self.last_tx_ns = t_i
         self.next_tx_ns = t_i + round(self.config.fallback_interval * NS_PER_S)
         self._answer_cmd = self._answer_schedule = False
-        if self._reference is None:
+        if self._references.latest is None:
             self.diagnostics.count("transmissions_without_reference")
             self._set_phase("running")
             return

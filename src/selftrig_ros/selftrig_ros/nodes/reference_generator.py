@@ -16,9 +16,10 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped
 
 from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory
-from selftrig_ros.nodes.messages import NS_PER_S, REFERENCE_FRAME, WORLD_FRAME, to_stamp, topic_qos, yaw_to_quaternion
+from selftrig_ros.nodes.messages import (GRID_STREAM_DEPTH, NS_PER_S, REFERENCE_FRAME, WORLD_FRAME, to_stamp, topic_qos,
+                                         yaw_to_quaternion)
 from selftrig_ros.nodes.parameters import ConfiguredNode, ParameterError, param
-from selftrig_ros.nodes.readiness import Readiness
+from selftrig_ros.nodes.readiness import GO, RUNNING, Readiness
 from selftrig_ros.nodes.runtime import run_node
 from selftrig_ros.topics import REFERENCE_POSE, REFERENCE_TWIST
 
@@ -63,8 +64,10 @@ class ReferenceGenerator(ConfiguredNode):
                                  "sim time from t = 0 (plant_sim's /clock); on the wall clock the trajectory would "
                                  "start at the Unix epoch; set use_sim_time true")
         self._trajectory = self.config.trajectory()
-        self._pose_pub = self.create_publisher(PoseStamped, REFERENCE_POSE, topic_qos(REFERENCE_POSE))
-        self._twist_pub = self.create_publisher(TwistStamped, REFERENCE_TWIST, topic_qos(REFERENCE_TWIST))
+        self._pose_pub = self.create_publisher(PoseStamped, REFERENCE_POSE,
+                                               topic_qos(REFERENCE_POSE, GRID_STREAM_DEPTH))
+        self._twist_pub = self.create_publisher(TwistStamped, REFERENCE_TWIST,
+                                                topic_qos(REFERENCE_TWIST, GRID_STREAM_DEPTH))
         self._period_ns = round(NS_PER_S / self.config.rate)
         self._next_sample = 1  # index k of the next grid sample k * period to publish (0 is the initial one)
         self._timer = self.create_timer(1.0 / self.config.rate, self._publish_now)
@@ -87,7 +90,9 @@ class ReferenceGenerator(ConfiguredNode):
         in 5 diverge). A callback that missed ticks publishes them all, in order.
         """
         now = self.get_clock().now().nanoseconds
-        if now <= 0:
+        # Nothing before "go": a clock that already runs (a simulator's) must not send samples
+        # to readers that have not matched yet; the samples owed since 0 follow "go" in order.
+        if now <= 0 or self._readiness.coordinator_state not in (GO, RUNNING):
             return
         if now < (self._next_sample - 1) * self._period_ns:  # the clock went back: a restarted simulation
             self._next_sample = now // self._period_ns
