@@ -190,3 +190,37 @@ def test_floored_value_shortcut_equals_the_general_projection():
     np.testing.assert_array_equal(fast.tau_star, general.tau_star)
     other_provider = BellmanOperator(problem=problem, tau_max=lambda w: 0.3 + 0.2 * np.abs(w[:, 1]))
     assert not other_provider._knows_floor_of(floored)
+
+
+def test_q_is_the_segment_models_expectation_over_uniform_reference_errors():
+    """The targets and the segment model (core.reference_optimum.segment_closed_loop) are one MDP.
+
+    Q(x, w_hat, tau; V) by the operator's Simpson rule equals the Monte-Carlo mean of what the
+    segment model does over one interval, e_w ~ U(box): the discounted running cost of the held
+    input on the exact flow, + S, + gamma^tau V at the end state with the same w_hat (the
+    reference is not redrawn). Tradeoff weights (S = 0.01): there the decisions hinge on
+    differences of Q of the order of S, so a model difference would matter.
+    """
+    from selftrig_ros.core.model import control_law, interval_outcome
+
+    problem = ProblemConfig(cost=CostParams(q=(1.0, 1.0, 1.0), r=(0.01, 0.01), sampling_cost=0.01, gamma=0.96))
+    operator = BellmanOperator(problem=problem, tau_max=constant_tau_max(0.8338))
+    states = np.array([[0.0, 0.0, 0.0], [0.0, 0.5, 0.0], [0.3, -0.2, 0.4]])
+    w_hat = np.array([1.0, 1.0])
+    taus = np.array([0.01, 0.4, 0.8338])
+    references = np.tile(w_hat, (states.shape[0], 1))
+    q = operator.q_values(states, references, np.tile(taus, (states.shape[0], 1)), quadratic_value)[0]
+    rng = np.random.default_rng(3)
+    draws = 40_000
+    half = np.asarray(problem.noise.e_w_half_width)
+    for row, x in enumerate(states):
+        for column, tau in enumerate(taus):
+            e_w = rng.uniform(-1.0, 1.0, (draws, 2)) * half
+            xs = np.tile(x, (draws, 1))
+            ws = np.tile(w_hat, (draws, 1))
+            running, end = interval_outcome(xs, control_law(xs, ws, problem.gains), ws - e_w, np.full(draws, tau),
+                                            problem.cost)
+            outcome = running + problem.cost.sampling_cost + problem.cost.gamma ** tau * quadratic_value(
+                np.column_stack([end, ws]))
+            standard_error = outcome.std() / np.sqrt(draws)
+            assert abs(outcome.mean() - q[row, column]) < 4.0 * standard_error + 1e-6 * abs(q[row, column]), (x, tau)
