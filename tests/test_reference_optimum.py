@@ -157,3 +157,28 @@ def test_batched_adp_intervals_equal_single_decisions(problem, tau_max, solution
     for row, state in enumerate(states):
         decision = policy.decide(state, SEGMENT)
         assert decision.tau == tau[row] and decision.expected_cost == q[row]
+
+
+def test_decision_margins_on_a_cheap_transmission_problem():
+    """Where transmitting is cheap, the margin against "transmit again at once" is ~S.
+
+    Q(x, tau) -> S + V(x) as tau -> tau_min, so Q(tau_min) - V(x) = S up to terms of order tau_min
+    (running cost and the drift of V over tau_min); between nodes min Q lies below the
+    interpolated V by the reported off-node residual. The rise of Q away from tau* grows with
+    the distance.
+    """
+    from selftrig_ros.core.config import CostParams
+
+    cheap = ProblemConfig(cost=CostParams(q=(1.0, 1.0, 1.0), r=(0.01, 0.01), sampling_cost=0.01, gamma=0.96))
+    bound = make_tau_max({"name": "constant", "value": 0.8}, cheap)
+    spec = ro.GridSpec(shape=(11, 11, 10), half_width=3.0, position_scale=0.3, heading_scale=2.0)
+    cheap_solution = ro.solve(cheap, bound, SEGMENT, spec, 1e-3, settings=FAST)
+    margins = ro.decision_margins(cheap, bound, cheap_solution, episodes=4, horizon=10.0, burn_in=2, points=41)
+    assert margins["states"] > 20
+    assert margins["off_node_residual"]["p10"] >= -1e-9
+    assert 0.5 * 0.01 < margins["tau_min_over_value"]["p10"] <= margins["tau_min_over_value"]["p90"] < 2.0 * 0.01
+    rises = [margins["rise"][offset]["p50"] for offset in (0.05, 0.1, 0.2)]
+    assert 0.0 <= rises[0] <= rises[1] <= rises[2]
+    assert 0.0 < margins["tau_star_over_tau_max"]["p50"] <= 1.0
+    with pytest.raises(Exception, match="burn_in"):
+        ro.decision_margins(cheap, bound, cheap_solution, episodes=2, horizon=1.0, burn_in=100)

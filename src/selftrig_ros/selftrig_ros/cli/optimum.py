@@ -42,6 +42,10 @@ def register(subparsers) -> None:
                         help="periods [s] of the periodic policies in the closed-loop comparison")
     parser.add_argument("--box-check", default=None,
                         help="comma-separated smaller box half widths solved at the same spacing (sensitivity)")
+    parser.add_argument("--margins", action="store_true",
+                        help="decision margins on the optimum's closed loop (core.reference_optimum.decision_margins: "
+                             "Q*(tau_min) - min Q* and the rise of Q* at tau* +- 0.05/0.1/0.2 tau_max, the accuracy "
+                             "a value network's decisions need)")
     parser.add_argument("--json", type=Path, default=None, help="write the full report here")
     add_problem_arguments(parser)
     parser.set_defaults(func=run)
@@ -106,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
             adp = AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value_net)
             rules["adp"] = lambda x: adp.intervals(x, np.tile(segment, (x.shape[0], 1)))[0]
         report["closed_loop"] = ro.closed_loop_comparison(problem, tau_max, solution, rules, episodes=args.episodes)
+    if args.margins:
+        report["decision_margins"] = ro.decision_margins(problem, tau_max, solution)
     if args.box_check:
         widths = [float(w) for w in args.box_check.split(",")] + [spec.half_width]
         report["box_sensitivity"] = ro.box_sensitivity(problem, tau_max, segment, spec, widths, states, args.tol)
@@ -150,6 +156,20 @@ def run(args: argparse.Namespace) -> int:
             print(f"{name:<14} {entry['cost_mean']:>9.4f} {entry['cost_ci95']:>7.4f} "
                   f"{100 * entry['excess_over_optimum']:>+8.2f}+-{100 * entry['excess_ci95']:<4.2f} "
                   f"{entry['transmissions_per_second']:>6.2f} {ratio['p10']:>8.2f}/{ratio['p50']:.2f}/{ratio['p90']:.2f}")
+    if "decision_margins" in report:
+        margins = report["decision_margins"]
+
+        def band(entry: dict, digits: int = 5) -> str:
+            return f"{entry['p10']:.{digits}f}/{entry['p50']:.{digits}f}/{entry['p90']:.{digits}f}"
+
+        print(f"decision margins at {margins['states']} states of the optimum's closed loop ({margins['episodes']} x "
+              f"{margins['horizon_s']:g} s, |x1,x2| p50/p90 {margins['radius_m']['p50']:.2f}/"
+              f"{margins['radius_m']['p90']:.2f} m, |x3| p90 {margins['heading_p90_rad']:.2f} rad; V* p50 "
+              f"{margins['value']['p50']:.4g}), p10/p50/p90:")
+        print(f"  Q*(tau_min) - min Q*: {band(margins['margin_tau_min'])} (S = {margins['sampling_cost']:g}; "
+              f"off-node residual V* - min Q* {band(margins['off_node_residual'])})")
+        for offset, rise in margins["rise"].items():
+            print(f"  Q*(tau* +- {float(offset):g} tau_max) - min Q*: {band(rise, 6)}")
     if "box_sensitivity" in report:
         box = report["box_sensitivity"]
         for width, diff, clip in zip(box["half_widths"], box["max_relative_difference"], box["clipped_fraction"]):

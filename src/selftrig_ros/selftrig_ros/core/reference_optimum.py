@@ -571,7 +571,7 @@ def ci95_half_width(samples: np.ndarray) -> float:
 
 def segment_closed_loop(problem: ProblemConfig, tau_max, w_hat, interval: Callable[[np.ndarray], np.ndarray], *,
                         initial_error=CASE_STUDY_INITIAL_ERROR, episodes: int = 200, horizon: float = 120.0,
-                        seed: int = 0) -> ClosedLoopResult:
+                        seed: int = 0, visited: list | None = None) -> ClosedLoopResult:
     """Simulate ``episodes`` closed loops of the segment model under ``interval`` (states (N, 3) -> tau (N,)).
 
     The model the grid optimum solves, run forward: the controller knows x exactly, holds
@@ -581,6 +581,9 @@ def segment_closed_loop(problem: ProblemConfig, tau_max, w_hat, interval: Callab
     episode k draws its j-th e_w from the same stream for every policy and seed. With gamma =
     0.96 per second, the default 120 s horizon leaves gamma^120 < 1 % of the cost uncounted, so
     the mean cost is comparable to V*(initial_error).
+
+    ``visited``, when given a list, receives the (n, 3) states decided at, one array per
+    decision step (the active episodes' states, in episode order).
     """
     if episodes < 2 or not (horizon > 0 and math.isfinite(horizon)):
         raise ConfigError(f"need episodes >= 2 and a finite horizon > 0, got {episodes!r}, {horizon!r}")
@@ -603,6 +606,8 @@ def segment_closed_loop(problem: ProblemConfig, tau_max, w_hat, interval: Callab
     active = np.ones(episodes, dtype=bool)
     while active.any():
         rows = np.flatnonzero(active)
+        if visited is not None:
+            visited.append(x[rows].copy())
         tau = np.clip(np.asarray(interval(x[rows]), dtype=np.float64), lower, upper)
         e_w = np.array([streams[k].uniform(-1.0, 1.0, 2) for k in rows]) * half
         u = control_law(x[rows], references[rows], problem.gains)
@@ -625,6 +630,80 @@ def segment_closed_loop(problem: ProblemConfig, tau_max, w_hat, interval: Callab
     return ClosedLoopResult(cost=tracking + problem.cost.sampling_cost * transmissions, tracking_cost=tracking,
                             feedforward_cost=feedforward, discounted_transmissions=transmissions,
                             tau_ratio=np.concatenate(ratios), transmission_rate=count / t)
+
+
+def decision_margins(problem: ProblemConfig, tau_max, solution: GridSolution, *, episodes: int = 20,
+                     horizon: float = 60.0, burn_in: int = 5, seed: int = 1, points: int = 101,
+                     offsets=(0.05, 0.1, 0.2)) -> dict:
+    """How flat Q* is in tau where the optimum's closed loop lives: the accuracy a value network needs.
+
+    Runs the optimum's closed loop on the segment model (:func:`segment_closed_loop`,
+    ``episodes`` x ``horizon`` s from the case-study error; the first ``burn_in`` decisions of every
+    episode, the transient from x(0), are dropped) and at the visited states evaluates
+    Q*(x, tau) = Q(x, tau; V*) on ``points`` intervals evenly over [tau_min, tau_max]. Reports, as p10/p50/p90 over the states:
+
+    - ``margin_tau_min``: Q*(tau_min) - min Q*. Q(x, tau -> 0) -> S + V(x), so this is S plus
+      ``off_node_residual`` V*(x) - min Q* (>= 0 between nodes, where multilinear interpolation
+      lies above its backup; it shrinks as the grid is refined): an approximate V whose
+      Bellman residual (M V - V) along the loop exceeds it makes the greedy rule transmit
+      again at once. ``tau_min_over_value`` is Q*(tau_min) - V*(x) itself (~S).
+    - ``rise`` {offset: Q*(tau* +- offset tau_max) - min Q*} (the smaller side): differences of
+      Q that decide tau to within ``offset`` tau_max; value errors whose differences between
+      nearby intervals exceed them move the greedy tau that far.
+
+    Also the visited states' spread (|(x1, x2)| p50/p90 [m], |x3| p90 [rad]) and V* there.
+    """
+    if points < 3 or not offsets or any(not 0 < o < 1 for o in offsets) or burn_in < 0:
+        raise ConfigError(f"need points >= 3, offsets in (0, 1) and burn_in >= 0, got {points!r}, {offsets!r}, "
+                          f"{burn_in!r}")
+    w_hat = solution.w_hat
+    policy = GridPolicy(problem=problem, tau_max=tau_max, solution=solution)
+    visited: list[np.ndarray] = []
+
+    def interval(x: np.ndarray) -> np.ndarray:
+        return policy.intervals(x, np.tile(w_hat, (x.shape[0], 1)))[0]
+
+    segment_closed_loop(problem, tau_max, w_hat, interval, episodes=episodes, horizon=horizon, seed=seed,
+                        visited=visited)
+    if len(visited) <= burn_in:
+        raise ConfigError(f"burn_in {burn_in!r} drops every decision of the {horizon!r} s closed loop")
+    states = np.concatenate(visited[burn_in:])
+    bound = solution.tau_max_value
+    operator = BellmanOperator(problem=problem, tau_max=tau_max, settings=solution.settings)
+    references = np.tile(w_hat, (states.shape[0], 1))
+    lower = float(operator.bounds(references[:1])[0][0])
+    fractions = np.linspace(0.0, 1.0, points)
+    taus = lower + (bound - lower) * fractions
+    q = operator.q_values(states, references, np.tile(taus, (states.shape[0], 1)), solution.value_fn)[0]
+    best = np.argmin(q, axis=1)
+    q_min = q[np.arange(states.shape[0]), best]
+    value = solution.value_fn(states)
+
+    def percentiles(samples: np.ndarray) -> dict:
+        p10, p50, p90 = np.percentile(samples, [10, 50, 90])
+        return {"p10": float(p10), "p50": float(p50), "p90": float(p90)}
+
+    rows = np.arange(states.shape[0])
+    rise = {}
+    for offset in offsets:
+        shift = int(round(offset * bound / (bound - lower) / (fractions[1] - fractions[0])))
+        left = q[rows, np.clip(best - shift, 0, points - 1)]
+        right = q[rows, np.clip(best + shift, 0, points - 1)]
+        rise[float(offset)] = percentiles(np.minimum(left, right) - q_min)
+    radius = np.hypot(states[:, 0], states[:, 1])
+    return {
+        "states": int(states.shape[0]),
+        "episodes": episodes, "horizon_s": horizon, "burn_in_decisions": burn_in, "seed": seed,
+        "radius_m": {"p50": float(np.median(radius)), "p90": float(np.percentile(radius, 90))},
+        "heading_p90_rad": float(np.percentile(np.abs(states[:, 2]), 90)),
+        "value": percentiles(value),
+        "tau_star_over_tau_max": percentiles(taus[best] / bound),
+        "margin_tau_min": percentiles(q[:, 0] - q_min),
+        "off_node_residual": percentiles(value - q_min),
+        "tau_min_over_value": percentiles(q[:, 0] - value),
+        "sampling_cost": problem.cost.sampling_cost,
+        "rise": rise,
+    }
 
 
 def closed_loop_comparison(problem: ProblemConfig, tau_max, solution: GridSolution, policies: dict[str, Callable], *,
