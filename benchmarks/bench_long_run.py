@@ -75,6 +75,25 @@ def rss_growth(samples: list[tuple[float, int]]) -> dict:
             "max_kib": float(values.max()), "growth": float(last / first - 1.0)}
 
 
+def delivery_counts(bag: Path) -> dict:
+    """Per topic, what the publishing node counted (published/<topic>) against what the recorder
+    counted (received/<topic>), from the last /diagnostics of each in the bag: a loss between
+    the two is in transport or at the recorder, a sample the publisher never counted is its own."""
+    from selftrig_ros.bagio import read_bag
+
+    last: dict[str, dict[str, str]] = {}
+    for entry in read_bag(bag, topics=["/diagnostics"]):
+        for status in entry.message.status:
+            last[status.name] = {kv.key: kv.value for kv in status.values}
+    received = {k.split("/", 1)[1]: int(v) for k, v in last.get("/recorder", {}).items() if k.startswith("received/")}
+    published = {}
+    for node, values in last.items():
+        if node != "/recorder":
+            published.update({k.split("/", 1)[1]: int(v) for k, v in values.items() if k.startswith("published/")})
+    return {topic.lstrip("/"): {"published": count, "recorded": received.get(topic.lstrip("/"))}
+            for topic, count in sorted(published.items())}
+
+
 def window_cost(bag: Path, window: float) -> dict:
     """Realized discounted cost of the bag's first ``window`` sim seconds (selftrig report's computation)."""
     from selftrig_ros.bag_series import read_series, tracking_errors
@@ -131,6 +150,7 @@ def run(duration: float, rate: float, window: float, episodes: int, rss_period: 
         record["unscheduled_at_s"] = [t / 1e9 for t in check.unscheduled[:20]]
         record["repeated_samples"] = sum(r.repeated for r in check.reports.values())
         record["unscheduled_transmissions"] = len(check.unscheduled)
+        record["delivery"] = delivery_counts(bag)
         record["rss"] = {name: rss_growth(samples) for name, samples in sampler.samples.items() if len(samples) >= 20}
         record["rss_flat"] = all(r["growth"] < TARGET_RSS_GROWTH for r in record["rss"].values())
         record["cost_window_s"] = window

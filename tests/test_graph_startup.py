@@ -84,3 +84,37 @@ def test_the_stream_check_finds_a_dropped_sample(tmp_path):
     assert damaged.reports["cmd_vel"].missing == (first,)
     assert damaged.reports["selftrig/next_transmission"].missing == (second,)
     assert damaged.unscheduled == (second,)
+
+
+def test_viewers_get_odometry_and_trails_in_consistent_frames(tmp_path):
+    """robot/odom and reference/odom every 5th pose sample (frame odom, child the body frame, the
+    pose of the ground-truth sample at the same stamp), and their trails as nav_msgs/Path."""
+    from selftrig_ros.bagio import bag_topics, read_bag
+
+    for name in NODES:
+        executable(name)
+    bag = tmp_path / "bag"
+    overrides = {"plant_sim": {"duration": 2.0, "real_time_factor": 5.0},
+                 "trigger_controller": {"policy": "tau_max", "problem_set": "tau_max=mati"},
+                 "recorder": {"bag_path": str(bag), "use_sim_time": True}}
+    result = run_graph(domain_id=next(DOMAINS), log_dir=tmp_path / "logs", timeout=90.0, overrides=overrides,
+                       nodes=NODES)
+    assert result.ok, result.problems
+    types = bag_topics(bag)
+    messages: dict[str, list] = {}
+    for entry in read_bag(bag):
+        messages.setdefault(entry.topic, []).append(entry.message)
+    for prefix, child in (("robot", "base_link"), ("reference", "reference_link")):
+        assert types[f"/{prefix}/odom"] == "nav_msgs/msg/Odometry" and types[f"/{prefix}/path"] == "nav_msgs/msg/Path"
+        poses = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: m.pose for m in messages[f"/{prefix}/pose"]}
+        odoms = messages[f"/{prefix}/odom"]
+        stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in odoms]
+        assert stamps == list(range(0, 2_000_000_001, 100_000_000)), stamps  # every 5th sample of 50 Hz
+        for odom, stamp in zip(odoms, stamps):
+            assert (odom.header.frame_id, odom.child_frame_id) == ("odom", child)
+            assert odom.pose.pose.position.x == poses[stamp].position.x
+            assert odom.pose.pose.orientation.z == poses[stamp].orientation.z
+        paths = messages[f"/{prefix}/path"]
+        assert [len(p.poses) for p in paths] == [1, 11, 21]  # every 10th odometry, the trail so far
+        assert all(p.header.frame_id == "odom" for p in paths)
+        assert [q.pose.position.x for q in paths[-1].poses] == [o.pose.pose.position.x for o in odoms]

@@ -98,3 +98,26 @@ def test_arguments_become_typed_overrides_as_in_selftrig_graph(launch_file, tmp_
 def test_a_bad_argument_is_refused_naming_it(launch_file, argument, value, reason):
     with pytest.raises(ValueError, match=f"{argument}:='{value}'.*{reason}"):
         _nodes(launch_file, **{argument: value})
+
+
+def test_the_foxglove_layout_shows_only_contract_topics():
+    """The shipped layout parses, and every topic a panel reads is in the topic contract (or the
+    layout's own script output); the script reads selftrig/true_error."""
+    import json
+    import re
+
+    from selftrig_ros.topics import TOPICS, topic_spec
+
+    layout = json.loads((LAUNCH_FILE.parents[1] / "config" / "foxglove_layout.json").read_text())
+    panels = layout["configById"]
+    read = set(panels["3D!selftrig"]["topics"])
+    for panel in panels.values():
+        read |= {re.match(r"(/[a-z_/]+?)\.", path["value"]).group(1) for path in panel.get("paths", [])}
+    scripts = {re.search(r'output = "([^"]+)"', n["sourceCode"]).group(1): n for n in layout["userNodes"].values()}
+    for topic in sorted(read - set(scripts)):
+        topic_spec(topic)  # KeyError for a topic that is not in the contract
+    for source in scripts.values():
+        assert all(topic in {"/" + t.lstrip("/") for t in TOPICS}
+                   for topic in re.findall(r'inputs = \["([^"]+)"\]', source["sourceCode"]))
+    ids = set(json.dumps(layout["layout"]).split('"'))
+    assert set(panels) <= ids, "every configured panel is placed in the layout"

@@ -34,6 +34,7 @@
     # hold t = 0 until these nodes matched every peer (nodes.readiness); the launchers add the recorder
     participants: ["reference_generator", "particle_filter", "trigger_controller"]
     startup_timeout: 60.0          # wall seconds to wait for the graph at t = 0
+    odometry_every: 5              # robot/odom + robot/path for viewers every 5th robot/pose sample (0: none)
     max_age: 5.0
     max_future: 0.05
 
@@ -49,6 +50,7 @@
     disturbance_period: 0.5
     horizon: 3600.0
     initial_pose: [0.0, 0.0, 0.0]
+    odometry_every: 5              # reference/odom + reference/path for viewers every 5th sample (0: none)
 
 /**/particle_filter:
   ros__parameters:

@@ -30,6 +30,10 @@ TRANSMISSION_LOST = "selftrig/transmission_lost"
 TRUE_ERROR = "selftrig/true_error"
 PARTICLES = "selftrig/particles"
 READINESS = "selftrig/readiness"
+ROBOT_ODOM = "robot/odom"
+ROBOT_PATH = "robot/path"
+REFERENCE_ODOM = "reference/odom"
+REFERENCE_PATH = "reference/path"
 
 
 class TopicSpec(NamedTuple):
@@ -64,6 +68,24 @@ TOPICS: dict[str, TopicSpec] = {
     ROBOT_POSE: TopicSpec(
         "geometry_msgs/msg/PoseStamped", "geometry_msgs.msg.PoseStamped",
         "plant_sim: ground-truth pose of R1 at a fixed rate (position [m], yaw quaternion).",
+    ),
+    ROBOT_ODOM: TopicSpec(
+        "nav_msgs/msg/Odometry", "nav_msgs.msg.Odometry",
+        "plant_sim, for viewers (RViz, Foxglove): every odometry_every-th robot/pose sample as Odometry "
+        "(frame odom, child base_link, twist = the held input: linear.x = v, angular.z = w).",
+    ),
+    ROBOT_PATH: TopicSpec(
+        "nav_msgs/msg/Path", "nav_msgs.msg.Path",
+        "plant_sim, for viewers: R1's trail, the last 600 robot/odom poses, every 10th robot/odom sample.",
+    ),
+    REFERENCE_ODOM: TopicSpec(
+        "nav_msgs/msg/Odometry", "nav_msgs.msg.Odometry",
+        "reference_generator, for viewers: every odometry_every-th reference sample as Odometry (frame odom, "
+        "child reference_link, twist = w_p).",
+    ),
+    REFERENCE_PATH: TopicSpec(
+        "nav_msgs/msg/Path", "nav_msgs.msg.Path",
+        "reference_generator, for viewers: R2's trail, as robot/path.",
     ),
     CMD_VEL: TopicSpec(
         "geometry_msgs/msg/TwistStamped", "geometry_msgs.msg.TwistStamped",

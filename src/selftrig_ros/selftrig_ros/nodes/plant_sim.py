@@ -89,6 +89,7 @@ from selftrig_ros.nodes.messages import (
 from selftrig_ros.nodes.parameters import ConfiguredNode, ParameterError, param
 from selftrig_ros.nodes.readiness import GO, RUNNING, WAITING, Readiness
 from selftrig_ros.nodes.runtime import RunComplete, run_node, wait_for_all_acked
+from selftrig_ros.nodes.visualisation import TrailPublisher
 from selftrig_ros.topics import (
     CLOCK,
     CMD_VEL,
@@ -97,6 +98,8 @@ from selftrig_ros.topics import (
     REFERENCE_MEASUREMENT,
     REFERENCE_POSE,
     REFERENCE_TWIST,
+    ROBOT_ODOM,
+    ROBOT_PATH,
     ROBOT_POSE,
     TRANSMISSION_LOST,
     TRUE_ERROR,
@@ -134,6 +137,8 @@ class PlantParams:
                                 "nodes (names in the plant's namespace, or fully qualified) whose readiness the "
                                 "start waits for; add 'recorder' or an observer when there is one")
     startup_timeout: float = param(60.0, "wall seconds to wait for the graph at t = 0", low=0.1, high=3600.0)
+    odometry_every: int = param(5, "robot/odom (and robot/path) for viewers every this many robot/pose samples "
+                                "(0: none)", low=0, high=1_000_000)
     max_age: float = param(5.0, "reject received stamps older than this [sim s] (0: no check)", low=0.0, high=1e6)
     max_future: float = param(0.05, "reject received stamps ahead of sim time by more than this [s]",
                               low=0.0, high=1e6)
@@ -183,6 +188,7 @@ class PlantSim(ConfiguredNode):
                                                    topic_qos(REFERENCE_MEASUREMENT))
         self._lost_pub = self.create_publisher(Header, TRANSMISSION_LOST, topic_qos(TRANSMISSION_LOST))
         self._truth_pub = self.create_publisher(Vector3Stamped, TRUE_ERROR, topic_qos(TRUE_ERROR))
+        self._trail = TrailPublisher(self, ROBOT_ODOM, ROBOT_PATH, ROBOT_FRAME, cfg.odometry_every)
         self.create_subscription(TwistStamped, CMD_VEL, self._on_cmd, topic_qos(CMD_VEL))
         # Latched, but a queue of 10: with depth 1 a second sample arriving before the callback ran
         # (any other publisher on the topic) would replace the controller's schedule unseen.
@@ -466,6 +472,7 @@ class PlantSim(ConfiguredNode):
             return
         self._clock_published_ns = self.t_ns
         self._clock_pub.publish(ClockMsg(clock=to_stamp(self.t_ns)))
+        self.diagnostics.published(CLOCK)
 
     def _publish_robot_pose(self) -> None:
         # Once per instant: the end of the run (and an event at a grid instant) would otherwise
@@ -481,6 +488,7 @@ class PlantSim(ConfiguredNode):
          msg.pose.orientation.w) = yaw_to_quaternion(float(self.pose[2]))
         self._robot_pub.publish(msg)
         self.diagnostics.published(ROBOT_POSE)
+        self._trail.add(self.t_ns, self.pose, self.u, self.diagnostics)
 
     def _finish(self) -> None:
         self._publish_clock()

@@ -21,7 +21,8 @@ from selftrig_ros.nodes.messages import (GRID_STREAM_DEPTH, NS_PER_S, REFERENCE_
 from selftrig_ros.nodes.parameters import ConfiguredNode, ParameterError, param
 from selftrig_ros.nodes.readiness import GO, RUNNING, Readiness
 from selftrig_ros.nodes.runtime import run_node
-from selftrig_ros.topics import REFERENCE_POSE, REFERENCE_TWIST
+from selftrig_ros.nodes.visualisation import TrailPublisher
+from selftrig_ros.topics import REFERENCE_ODOM, REFERENCE_PATH, REFERENCE_POSE, REFERENCE_TWIST
 
 _CASE = ReferenceSchedule.case_study()
 
@@ -37,6 +38,8 @@ class ReferenceParams:
     disturbance_period: float = param(0.5, "the disturbance is redrawn every this many sim seconds", low=1e-3, high=1e6)
     horizon: float = param(3600.0, "sim seconds covered by the trajectory (must exceed the run)", low=1.0, high=1e7)
     initial_pose: tuple = param((0.0, 0.0, 0.0), "R2's initial world pose (x [m], y [m], theta [rad])")
+    odometry_every: int = param(5, "reference/odom (and reference/path) for viewers every this many samples "
+                                "(0: none)", low=0, high=1_000_000)
 
     def __post_init__(self) -> None:
         if not (len(self.schedule_starts) == len(self.schedule_v) == len(self.schedule_w)):
@@ -71,6 +74,7 @@ class ReferenceGenerator(ConfiguredNode):
         self._period_ns = round(NS_PER_S / self.config.rate)
         self._next_sample = 1  # index k of the next grid sample k * period to publish (0 is the initial one)
         self._timer = self.create_timer(1.0 / self.config.rate, self._publish_now)
+        self._trail = TrailPublisher(self, REFERENCE_ODOM, REFERENCE_PATH, REFERENCE_FRAME, self.config.odometry_every)
         self._readiness = Readiness(self, diagnostics=self.diagnostics, on_go=lambda: self.publish_sample(0))
 
     def check_parameters(self, config: ReferenceParams) -> None:
@@ -126,6 +130,7 @@ class ReferenceGenerator(ConfiguredNode):
         self._pose_pub.publish(pose_msg)
         self.diagnostics.published(REFERENCE_POSE)
         self.diagnostics.published(REFERENCE_TWIST)
+        self._trail.add(t_ns, pose, velocity, self.diagnostics)
 
 
 def main(args=None) -> int:
