@@ -184,3 +184,35 @@ def test_recorder_load_and_interruption_campaign(tmp_path):
     faultutil.figure(faultutil.CAMPAIGN_DIR / "recorder_load.png", draw)
     for run in runs:
         _check(run)
+
+
+def test_a_stalled_recorder_loses_nothing_of_the_graph(tmp_path):
+    """The recorder frozen (SIGSTOP) for 1.5 s mid-run at 10x, then resumed: every stream is
+    complete in the bag (with a reader queue of 1000 this lost 675 of 6001 /clock samples, the
+    fastest stream, and the command of the last transmission at the end of the run)."""
+    import os
+
+    from selftrig_ros.launcher import GRAPH_NODES, Graph, run_overrides
+    from selftrig_ros.streams import check_streams
+
+    nodes = ("recorder",) + GRAPH_NODES
+    for name in nodes:
+        executable(name)
+    bag = tmp_path / "bag"
+    graph = Graph(domain_id=DOMAIN_ID + 40, log_dir=tmp_path / "logs", nodes=nodes,
+                  overrides=run_overrides(duration=30.0, real_time_factor=10.0, policy="tau_max", record=bag))
+    try:
+        graph.start()
+        recorder = graph.processes["recorder"].process
+        wait_for(lambda: "starting sim time" in graph.processes["plant_sim"].log_tail(), 60.0,
+                 step=lambda: time.sleep(0.05), what="the start of the run")
+        time.sleep(1.0)  # 10 s into the 30 s of sim time (a wall-time fault, placed by wall time)
+        os.kill(recorder.pid, signal.SIGSTOP)
+        time.sleep(1.5)
+        os.kill(recorder.pid, signal.SIGCONT)
+        result = graph.wait(timeout=120.0)
+    finally:
+        graph.stop()
+    assert result.ok, result.problems
+    check = check_streams(bag, duration=30.0)
+    assert check.complete and not check.unscheduled, check.describe()

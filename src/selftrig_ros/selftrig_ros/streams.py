@@ -13,7 +13,10 @@ A run of the graph publishes two kinds of streams (topics.TOPICS):
 :func:`check_streams` reads a bag (bagio, an independent rosbags reader) and reports, per topic,
 the samples expected, recorded, missing and repeated. A run is complete when every report is.
 It also reports transmissions that were not scheduled (the plant fell back to its fallback
-interval: a lost or late schedule).
+interval: a lost or late schedule), and compares the transmission instants in the bag with the
+plant's own count in its last /diagnostics (when recorded): the transmission streams are checked
+against the recorded selftrig/true_error, so samples of every one of them lost together would
+otherwise look consistent.
 """
 
 from __future__ import annotations
@@ -55,7 +58,9 @@ class StreamReport:
 
     def describe(self) -> str:
         text = f"{self.topic}: {self.recorded} of {self.expected}"
-        if self.missing:
+        if self.missing and self.missing[0] < 0:
+            text += f", {len(self.missing)} missing (stamps unknown)"
+        elif self.missing:
             shown = ", ".join(f"{s / NS_PER_S:.3f}" for s in self.missing[:5])
             text += f", missing at {shown}{' ...' if len(self.missing) > 5 else ''} s"
         if self.repeated:
@@ -132,9 +137,17 @@ def check_streams(bag: Path | str, *, duration: float, namespace: str = "/", clo
     """
     stamps: dict[str, list[int]] = {}
     scheduled_by_tau: list[int] = []
+    plant_transmissions = None  # the plant's own count, from its last /diagnostics
     for entry in read_bag(bag):
         topic = _relative(entry.topic, namespace)
-        if topic in ("diagnostics", "selftrig/readiness", "selftrig/particles"):
+        if topic == "diagnostics":
+            for status in entry.message.status:
+                if status.name == namespace.rstrip("/") + "/plant_sim":
+                    counts = {kv.key: kv.value for kv in status.values}
+                    if "transmissions" in counts:
+                        plant_transmissions = int(counts["transmissions"])
+            continue
+        if topic in ("selftrig/readiness", "selftrig/particles") or topic.endswith(("/odom", "/path")):
             continue
         stamp = _stamp(entry.message)
         stamps.setdefault(topic, []).append(stamp)
@@ -152,6 +165,12 @@ def check_streams(bag: Path | str, *, duration: float, namespace: str = "/", clo
         got = [s for s in stamps.get(topic, []) if topic != "clock" or s % step_ns == 0]
         reports[topic] = _report(topic, _grid(step_ns, end_ns), got)
     transmissions = np.unique(np.asarray(stamps.get("selftrig/true_error", []), dtype=np.int64))
+    if plant_transmissions is not None and plant_transmissions > transmissions.size:
+        # Samples of every transmission topic lost together would look consistent: the plant's
+        # count says how many instants there were (their stamps are unknown: reported as -1).
+        reports["transmissions (plant_sim's count)"] = StreamReport(
+            topic="transmissions (plant_sim's count)", expected=plant_transmissions,
+            recorded=int(transmissions.size), missing=(-1,) * (plant_transmissions - transmissions.size), repeated=0)
     for spec in TRANSMISSION_TOPICS:
         if any(topic in recorded for topic in spec.split("|")):
             if "selftrig/true_error" not in recorded:

@@ -34,11 +34,20 @@ MAX_ABS_VALUE = 1e6
 GRID_STREAM_DEPTH = 2000
 
 
-def topic_qos(topic: str, depth: int = 10, latched_depth: int = 1) -> QoSProfile:
+#: Default history of the contract's endpoints. For a writer it is how many samples a reader
+#: may fall behind before it loses one: a reliable keep-last writer replaces unacknowledged
+#: samples. With 10, a recorder frozen for 1.5 s at 10x lost the ~20 transmissions (measurement,
+#: command, estimate, tau, true error) of that time while the graph ran on
+#: (tests/test_faults_recorder.py). Memory is only used by what is actually unacknowledged.
+HISTORY_DEPTH = 1000
+
+
+def topic_qos(topic: str, depth: int = HISTORY_DEPTH, latched_depth: int = 1) -> QoSProfile:
     """Reliable keep-last QoS; transient-local (latched) for the topics in LATCHED_TOPICS.
 
     Every publisher of the contract is reliable, so a reliable subscription matches all of them.
-    Latched topics keep ``latched_depth`` samples (1 for publishers; observers such as the
+    Latched topics keep ``latched_depth`` samples (1 for a readiness declaration, whose last
+    sample is all that counts; the controller's schedules keep a history; observers such as the
     recorder pass their queue depth so a burst of schedules is not collapsed).
     """
     latched = topic.lstrip("/") in LATCHED_TOPICS

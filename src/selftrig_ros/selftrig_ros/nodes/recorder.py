@@ -41,9 +41,15 @@ from selftrig_ros.nodes.runtime import init_without_signal_handlers, shutdown, s
 from selftrig_ros.topics import TOPICS, message_class, topic_spec, type_name_to_class_path
 
 NODE_NAME = "recorder"
-# Deep enough to absorb a burst of a few hundred milliseconds at the >= 2 kHz the recorder
-# must sustain, so a slow disk flush does not drop reliable samples.
-QUEUE_DEPTH = 1000
+# A reliable keep-last reader drops its oldest unread sample when its queue is full, so the depth
+# is the longest stall of the recorder (a busy machine, a slow disk) that loses nothing, per
+# topic: 1000 held 1 s of /clock at 10x, and a one-hour run on a loaded machine lost /clock ticks
+# while every slower stream was complete (benchmarks/bench_long_run.py); a 1.5 s SIGSTOP of the
+# recorder reproduced it (675 of 6001 /clock lost). 20000 hold 2 s of /clock at 100x, 5 s at 40x.
+QUEUE_DEPTH = 20000
+#: On SIGINT/SIGTERM, take what is still queued (a recorder behind the graph) for at most this
+#: long [s] before closing the bag: the node must still exit within 1 s of the signal.
+DRAIN_LIMIT = 0.5
 
 
 @dataclass(frozen=True)
@@ -167,6 +173,15 @@ class RecorderNode(Node):
             self.diagnostics.received(key)
             self.diagnostics.count(f"received_bytes/{key}", len(data))
 
+    def drain(self, executor, limit: float) -> None:
+        """Write what is still queued until a short spin brings nothing new or ``limit`` [s] passed."""
+        deadline = time.monotonic() + limit
+        while self._writer is not None and time.monotonic() < deadline:
+            written = sum(stats.messages for stats in self._writer.stats.values())
+            executor.spin_once(timeout_sec=0.01)
+            if sum(stats.messages for stats in self._writer.stats.values()) == written:
+                return
+
     def close_bag(self) -> None:
         """Close the bag (footer + metadata.yaml); safe to call more than once."""
         writer, self._writer = self._writer, None
@@ -198,6 +213,7 @@ def run(args: list[str] | None = None, *, parameter_overrides: Sequence[Paramete
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         spin_until_stopped(executor, deadline=deadline)
+        node.drain(executor, DRAIN_LIMIT)
     except ExternalShutdownException:
         pass
     except (SelftrigError, ValueError) as exc:

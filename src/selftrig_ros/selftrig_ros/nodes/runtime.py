@@ -138,9 +138,17 @@ def spin_until_stopped(executor, *, deadline: float = math.inf) -> None:
         executor.spin_once(timeout_sec=min(SPIN_PERIOD, remaining))
 
 
-def wait_for_all_acked(publishers, timeout: float) -> bool:
+#: At shutdown, how long a node waits for its readers to acknowledge what it sent [s]: a
+#: writer destroyed with unacknowledged samples takes them along, and a recorder that is behind
+#: (a loaded machine) then lacks the last estimates and schedules of the run. Within the 1 s a
+#: stop may take.
+SHUTDOWN_ACK_LIMIT = 0.3
+
+
+def wait_for_all_acked(publishers, timeout: float, *, interruptible: bool = True) -> bool:
     """Wait until every reliable reader acknowledged what ``publishers`` sent, at most ``timeout``
-    wall seconds in all, in slices of :data:`SPIN_PERIOD`; a SIGINT/SIGTERM ends the wait at once.
+    wall seconds in all, in slices of :data:`SPIN_PERIOD`; a SIGINT/SIGTERM ends the wait at once
+    unless ``interruptible`` is False (the wait at shutdown, which a signal started).
 
     For waits inside a callback (the plant's last samples): ``publisher.wait_for_all_acked``
     blocks in DDS and the stop flag is not looked at meanwhile. True when all were acknowledged.
@@ -149,7 +157,7 @@ def wait_for_all_acked(publishers, timeout: float) -> bool:
 
     deadline = time.monotonic() + timeout
     pending = list(publishers)
-    while pending and not stop_requested():
+    while pending and not (interruptible and stop_requested()):
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             break
@@ -174,6 +182,8 @@ def shutdown(executor, node) -> None:
     global _interrupt_startup
     _interrupt_startup = False
     context = executor.context if executor is not None else rclpy.utilities.get_default_context()
+    if node is not None and context.ok():
+        wait_for_all_acked(list(node.publishers), SHUTDOWN_ACK_LIMIT, interruptible=False)
     if executor is not None:
         executor.shutdown(timeout_sec=SPIN_PERIOD)
     if node is not None:

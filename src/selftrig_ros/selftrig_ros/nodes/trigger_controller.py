@@ -52,6 +52,10 @@ from selftrig_ros.topics import CMD_VEL, ESTIMATE, NEXT_TRANSMISSION, REFERENCE_
 _CHECKED = "; when given it must agree with the problem (else the node refuses to start)"
 
 
+#: Schedules kept by the latched selftrig/next_transmission writer (at 0.1 s intervals, 10 s).
+SCHEDULE_HISTORY = 100
+
+
 @dataclass(frozen=True)
 class ControllerParams:
     problem: str = param("paper", "the control problem: preset name (paper, tradeoff) or problem YAML file")
@@ -163,8 +167,11 @@ class TriggerController(ConfiguredNode):
         self._reset("start")
         self._cmd_pub = self.create_publisher(TwistStamped, CMD_VEL, topic_qos(CMD_VEL))
         self._tau_pub = self.create_publisher(Vector3Stamped, TAU, topic_qos(TAU))
+        # Latched with a history: a writer that keeps only its last sample replaces the schedules
+        # a lagging reader (the recorder on a loaded machine) has not acknowledged yet; a late
+        # joiner takes the last SCHEDULE_HISTORY in order (the plant and the filter use the newest).
         self._schedule_pub = self.create_publisher(Header, NEXT_TRANSMISSION,
-                                                   topic_qos(NEXT_TRANSMISSION))
+                                                   topic_qos(NEXT_TRANSMISSION, latched_depth=SCHEDULE_HISTORY))
         self.create_subscription(PoseWithCovarianceStamped, ESTIMATE, self._on_estimate,
                                  topic_qos(ESTIMATE))
         self.create_subscription(TwistStamped, REFERENCE_MEASUREMENT, self._on_reference,
