@@ -62,18 +62,24 @@ def _without(bag, out, dropped: set[tuple[str, int]]):
     return out
 
 
-def test_the_stream_check_finds_a_dropped_sample(tmp_path):
-    """The check above can fail: a recorded run minus one reference sample, one command and one
-    schedule is reported with exactly those stamps."""
+def _recorded_run(tmp_path, *, duration: float):
+    """A recorded tau_max run of ``duration`` sim seconds at 5x; the bag's path."""
     for name in NODES:
         executable(name)
     bag = tmp_path / "bag"
-    overrides = {"plant_sim": {"duration": 2.0, "real_time_factor": 5.0},
+    overrides = {"plant_sim": {"duration": duration, "real_time_factor": 5.0},
                  "trigger_controller": {"policy": "tau_max", "problem_set": "tau_max=mati"},
                  "recorder": {"bag_path": str(bag), "use_sim_time": True}}
     result = run_graph(domain_id=next(DOMAINS), log_dir=tmp_path / "logs", timeout=90.0, overrides=overrides,
                        nodes=NODES)
     assert result.ok, result.problems
+    return bag
+
+
+def test_the_stream_check_finds_a_dropped_sample(tmp_path):
+    """The check above can fail: a recorded run minus one reference sample, one command and one
+    schedule is reported with exactly those stamps."""
+    bag = _recorded_run(tmp_path, duration=2.0)
     check = check_streams(bag, duration=2.0)
     assert check.complete and not check.unscheduled, check.describe()
     first, second = check.transmissions[:2]
@@ -91,15 +97,7 @@ def test_viewers_get_odometry_and_trails_in_consistent_frames(tmp_path):
     pose of the ground-truth sample at the same stamp), and their trails as nav_msgs/Path."""
     from selftrig_ros.bagio import bag_topics, read_bag
 
-    for name in NODES:
-        executable(name)
-    bag = tmp_path / "bag"
-    overrides = {"plant_sim": {"duration": 2.0, "real_time_factor": 5.0},
-                 "trigger_controller": {"policy": "tau_max", "problem_set": "tau_max=mati"},
-                 "recorder": {"bag_path": str(bag), "use_sim_time": True}}
-    result = run_graph(domain_id=next(DOMAINS), log_dir=tmp_path / "logs", timeout=90.0, overrides=overrides,
-                       nodes=NODES)
-    assert result.ok, result.problems
+    bag = _recorded_run(tmp_path, duration=2.0)
     types = bag_topics(bag)
     messages: dict[str, list] = {}
     for entry in read_bag(bag):

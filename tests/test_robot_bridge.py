@@ -38,8 +38,12 @@ pytestmark = pytest.mark.graph
 
 DOMAIN_ID = 130
 NODES = ("reference_generator", "particle_filter", "trigger_controller", "robot_bridge")
-DURATION_S = 8.0
-RATE = 2.0  # sim seconds per wall second
+DURATION_S = 6.0
+# Sim seconds per wall second. Nothing waits for the controller here (a real robot does not), so
+# a transmission is on its schedule only when the answer comes within the bridge's fallback
+# interval (0.1 s of sim) and inside the checked tolerance (3 clock ticks): a slow clock gives the
+# answer 200 ms and 60 ms of wall time for those, about 40 and 12 times its latency here.
+RATE = 0.5
 CLOCK_STEP_NS = 10_000_000
 ODOM_EVERY = 2  # clock ticks
 

@@ -87,7 +87,7 @@ from selftrig_ros.nodes.messages import (
     yaw_to_quaternion,
 )
 from selftrig_ros.nodes.parameters import ConfiguredNode, ParameterError, param
-from selftrig_ros.nodes.readiness import GO, RUNNING, WAITING, Readiness
+from selftrig_ros.nodes.readiness import GO, RUNNING, Readiness
 from selftrig_ros.nodes.runtime import RunComplete, run_node, wait_for_all_acked
 from selftrig_ros.nodes.visualisation import TrailPublisher
 from selftrig_ros.topics import (
@@ -312,12 +312,7 @@ class PlantSim(ConfiguredNode):
 
     def _startup(self) -> None:
         readiness = self._readiness
-        missing = []
-        if readiness.state == WAITING:
-            missing = readiness.missing(self.config.participants)
-            if not missing:
-                self.get_logger().info(f"every participant matched ({', '.join(self.config.participants)}): go")
-                readiness.set_state(GO)
+        missing = readiness.go_when_matched(self.config.participants)
         if readiness.state == GO:
             if self._references.latest is None:
                 missing.append("the reference sample at t = 0")

@@ -45,7 +45,7 @@ graph (a restarted filter) sees ``running`` first and sends no start-up samples.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
@@ -224,6 +224,17 @@ class Readiness:
         namespace = self._node.get_namespace().rstrip("/")
         return missing_participants(self.declarations, self.name,
                                     (p if p.startswith("/") else f"{namespace}/{p}" for p in participants))
+
+    def go_when_matched(self, participants: Sequence[str]) -> list[str]:
+        """Coordinator, while ``waiting``: say ``go`` as soon as every participant is matched;
+        returns what is still missing (empty once ``go`` was said, or in any later state)."""
+        if self.state != WAITING:
+            return []
+        missing = self.missing(participants)
+        if not missing:
+            self._node.get_logger().info(f"every participant matched ({', '.join(participants)}): go")
+            self.set_state(GO)
+        return missing
 
     def set_state(self, state: str) -> None:
         """Coordinator: announce ``go`` or ``running``; stops the evaluation timer once running."""

@@ -45,7 +45,7 @@ from selftrig_ros.nodes.gate import MessageGate
 from selftrig_ros.nodes.messages import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, ReferencePairs,
                                          pose_values, quaternion_to_yaw, to_stamp, topic_qos, twist_values)
 from selftrig_ros.nodes.parameters import ConfiguredNode, ParameterError, param
-from selftrig_ros.nodes.readiness import GO, RUNNING, WAITING, Readiness
+from selftrig_ros.nodes.readiness import GO, RUNNING, Readiness
 from selftrig_ros.nodes.runtime import run_node
 from selftrig_ros.topics import (CMD_VEL, MEASUREMENT, NEXT_TRANSMISSION, REFERENCE_MEASUREMENT, REFERENCE_POSE,
                                  REFERENCE_TWIST)
@@ -173,12 +173,7 @@ class RobotBridge(ConfiguredNode):
 
     def _startup(self) -> None:
         readiness = self._readiness
-        missing = []
-        if readiness.state == WAITING:
-            missing = readiness.missing(self.config.participants)
-            if not missing:
-                self.get_logger().info(f"every participant matched ({', '.join(self.config.participants)}): go")
-                readiness.set_state(GO)
+        missing = readiness.go_when_matched(self.config.participants)
         if readiness.state == GO:
             for ready, what in ((self._references.latest is not None, "the reference sample"),
                                 (self._startup_schedule, "the controller's initial schedule"),
