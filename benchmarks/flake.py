@@ -18,6 +18,7 @@ import argparse
 import json
 import multiprocessing
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -52,7 +53,7 @@ def _round(tests: list[str], report: Path, extra: list[str]) -> dict[str, tuple[
             outcomes[test_id] = ("skipped", "")
         else:
             outcomes[test_id] = ("passed", "")
-    return outcomes
+    return outcomes or {"<no test ran>": ("failed", "pytest selected no test: check the paths and --pytest-args")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         for index in range(args.runs):
             report = args.out.parent / f"flake_round_{os.getpid()}_{index}.xml"
             report.parent.mkdir(parents=True, exist_ok=True)
-            outcomes = _round(args.tests, report, args.pytest_args.split())
+            outcomes = _round(args.tests, report, shlex.split(args.pytest_args))
             report.unlink(missing_ok=True)
             for test_id, (outcome, detail) in outcomes.items():
                 entry = counts.setdefault(test_id, {"passed": 0, "failed": 0, "skipped": 0, "failures": []})
