@@ -32,10 +32,6 @@ SUBCOMMANDS: dict[str, str] = {
 }
 
 
-class CliError(SelftrigError):
-    """A user-facing error: printed as one line, exit code 2."""
-
-
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="selftrig", description="Optimal self-triggered feedback tools.")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
