@@ -7,7 +7,7 @@ diff_drive_controller/cmd_vel. Like a simulator started paused, it holds its clo
 publishing the clock and its odometry) until the bridge reports the run started. Against it run the real reference_generator, particle_filter,
 trigger_controller and robot_bridge processes. Checks: the robot follows the reference, every
 transmission after the first comes at the instant the controller scheduled (within three clock
-tick: nothing is in lockstep here), every command reaches the robot as TwistStamped in
+ticks: nothing is in lockstep here), every command reaches the robot as TwistStamped in
 base_link, and every node exits 0.
 """
 
