@@ -24,6 +24,7 @@ from rclpy.parameter import Parameter
 
 from selftrig_ros.core.errors import SelftrigError
 from selftrig_ros.nodes.diagnostics import Diagnostics
+from selftrig_ros.nodes.runtime import EXECUTORS, relay_errors
 
 
 class ParameterError(SelftrigError, ValueError):
@@ -122,6 +123,14 @@ class ConfiguredNode(Node):
             raise ParameterError(f"parameter use_sim_time=true: {node_name} owns sim time (it publishes /clock) "
                                  "and runs on the wall clock; set use_sim_time false")
         self._params_cls = params
+        # Not in the node's dataclass: how the node spins is not part of what it computes.
+        self.declare_parameter("executor", "single", ParameterDescriptor(
+            type=Parameter.Type.STRING.value, read_only=True,
+            description="executor the node spins on: single (rclpy's SingleThreadedExecutor) or events "
+                        "(rclpy.experimental.EventsExecutor: less CPU per message; experimental)"))
+        if self.get_parameter("executor").value not in EXECUTORS:
+            raise ParameterError(f"parameter executor={self.get_parameter('executor').value!r} is not one of "
+                                 f"{', '.join(EXECUTORS)}")
         names = []
         for field in dataclasses.fields(params):
             descriptor = _descriptor(field)
@@ -149,6 +158,14 @@ class ConfiguredNode(Node):
         """
         kwargs.setdefault("event_callbacks", PublisherEventCallbacks(use_default_callbacks=False))
         return super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
+        """Node.create_timer whose callback's errors end the node (nodes.runtime.relay_errors)."""
+        return super().create_timer(timer_period_sec, relay_errors(self, callback), *args, **kwargs)
+
+    def create_subscription(self, msg_type, topic, callback, *args, **kwargs):
+        """Node.create_subscription whose callback's errors end the node (nodes.runtime.relay_errors)."""
+        return super().create_subscription(msg_type, topic, relay_errors(self, callback), *args, **kwargs)
 
     def check_parameters(self, config) -> None:
         """Raise ParameterError when ``config`` cannot be used (hook; default: accept).

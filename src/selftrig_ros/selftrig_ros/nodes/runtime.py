@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import faulthandler
+import functools
 import gc
 import math
 import os
@@ -13,6 +14,7 @@ from typing import Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -121,11 +123,66 @@ def init_without_signal_handlers(args: list[str] | None, *, interrupt_startup: b
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
 
 
+#: The executors a node can spin on (its read-only ``executor`` parameter, nodes.parameters).
+EXECUTORS = ("single", "events")
+
+
+def make_executor(kind: str = "single", context=None):
+    """The executor of a node: ``single`` (rclpy's SingleThreadedExecutor) or ``events``
+    (rclpy.experimental.EventsExecutor).
+
+    The EventsExecutor waits in C++ and dispatches each event directly, where the
+    SingleThreadedExecutor rebuilds a wait set in Python on every wake-up: with the /clock and
+    50 Hz streams that every node receives, one robot's graph takes about half the CPU with it
+    (benchmarks/bench_fleet.py measures both side by side). It is rclpy's *experimental*
+    executor and not the default: with it, the robot_bridge test (an in-test robot owning /clock)
+    did not complete its start-up handshake (the filter and the controller never received the
+    test process's readiness declarations), which the SingleThreadedExecutor passes; the cause is
+    not found yet. Both log an exception raised in a callback (events) or raise it from spin
+    (single); callbacks are wrapped with :func:`relay_errors` and :func:`spin_once` raises the
+    error from the spin loop under either.
+    """
+    if kind == "events":
+        return EventsExecutor(context=context)
+    if kind == "single":
+        return SingleThreadedExecutor(context=context)
+    raise ValueError(f"executor {kind!r} is not one of {', '.join(EXECUTORS)}")
+
+
+def relay_errors(node, callback: Callable) -> Callable:
+    """``callback`` that keeps the first exception it raises on ``node.callback_error``.
+
+    The executor then never sees it; :func:`spin_once` raises it after the spin in which it
+    happened, so :class:`RunComplete`, a start-up timeout or a bug ends the node the same way
+    under any executor. Once an error is kept, further callbacks of the node do nothing.
+    """
+    @functools.wraps(callback)  # keeps the signature rclpy inspects (message info or not)
+    def relayed(*args):
+        if getattr(node, "callback_error", None) is not None:
+            return None
+        try:
+            return callback(*args)
+        except BaseException as exc:  # noqa: BLE001 - every error ends the node, from the spin loop
+            node.callback_error = exc
+            return None
+    return relayed
+
+
+def spin_once(executor, timeout_sec: float) -> None:
+    """One bounded spin; raises the error a callback of one of the executor's nodes kept."""
+    executor.spin_once(timeout_sec=timeout_sec)
+    for node in executor.get_nodes():
+        error = getattr(node, "callback_error", None)
+        if error is not None:
+            node.callback_error = None
+            raise error
+
+
 def spin_until_stopped(executor, *, deadline: float = math.inf) -> None:
     """Spin ``executor`` until SIGINT/SIGTERM, its context shuts down or ``deadline`` (monotonic).
 
     Every wait is bounded by :data:`SPIN_PERIOD`; from here on a signal only sets the flag, so
-    it never interrupts a callback.
+    it never interrupts a callback. An error kept by :func:`relay_errors` is raised here.
     """
     global _interrupt_startup
     _interrupt_startup = False
@@ -135,7 +192,7 @@ def spin_until_stopped(executor, *, deadline: float = math.inf) -> None:
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             return
-        executor.spin_once(timeout_sec=min(SPIN_PERIOD, remaining))
+        spin_once(executor, min(SPIN_PERIOD, remaining))
 
 
 #: At shutdown, how long a node waits for its readers to acknowledge what it sent [s]: a
@@ -210,7 +267,7 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) ->
     try:
         init_without_signal_handlers(args)
         node = node_factory()
-        executor = SingleThreadedExecutor()
+        executor = make_executor(node.get_parameter("executor").value)
         executor.add_node(node)
         spin_until_stopped(executor)
     except (ExternalShutdownException, RunComplete, KeyboardInterrupt):
