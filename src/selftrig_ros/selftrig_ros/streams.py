@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from selftrig_ros.bagio import bag_topics, read_bag
+from selftrig_ros.topics import READINESS
 
 NS_PER_S = 1_000_000_000
 TRANSMISSION_TOPICS = ("selftrig/true_error", "selftrig/measurement|selftrig/transmission_lost", "cmd_vel",
@@ -118,7 +119,8 @@ def check_streams(bag: Path | str, *, duration: float, namespace: str = "/", clo
     bag : rosbag2 directory (or its .mcap file) recorded with the contract topics.
     duration : the plant's ``duration`` [s]; grid streams are expected at every grid instant in
         [0, duration], transmission streams at every transmission instant.
-    namespace : the robot's namespace (the bag stores fully qualified topic names).
+    namespace : the robot's namespace (the bag stores fully qualified topic names), e.g. a
+        fleet's ``/robot2``.
     clock_rate, pose_rate : the plant's parameters [Hz of sim time].
     reference_rate : the reference generator's ``rate`` [Hz of sim time].
 
@@ -142,12 +144,18 @@ def check_streams(bag: Path | str, *, duration: float, namespace: str = "/", clo
         topic = _relative(entry.topic, namespace)
         if topic == "diagnostics":
             for status in entry.message.status:
+                # The robot's plant: in its namespace, or a fleet's plant above it (keys <robot>/...).
                 if status.name == namespace.rstrip("/") + "/plant_sim":
-                    counts = {kv.key: kv.value for kv in status.values}
-                    if "transmissions" in counts:
-                        plant_transmissions = int(counts["transmissions"])
+                    key = "transmissions"
+                elif status.name == "/plant_sim" and namespace.strip("/"):
+                    key = namespace.strip("/") + "/transmissions"
+                else:
+                    continue
+                counts = {kv.key: kv.value for kv in status.values}
+                if key in counts:
+                    plant_transmissions = int(counts[key])
             continue
-        if topic in ("selftrig/readiness", "selftrig/particles") or topic.endswith(("/odom", "/path")):
+        if topic in (READINESS.lstrip("/"), "selftrig/particles") or topic.endswith(("/odom", "/path")):
             continue
         stamp = _stamp(entry.message)
         stamps.setdefault(topic, []).append(stamp)

@@ -2,7 +2,9 @@
 
 Every node, the recorder and the inspection CLI import :data:`TOPICS` instead of spelling topic
 names or message types themselves. Names are relative (resolved in the node's namespace) except
-``/clock`` and ``/diagnostics``, which are global by ROS convention.
+``/clock`` and ``/diagnostics``, which are global by ROS convention, and ``/selftrig/readiness``:
+one run per ROS domain has one time base (plant_sim's /clock) and one start-up handshake, however
+many robots (namespaces) it has.
 
 This module does not import rclpy or any message package: :func:`message_class` imports the
 Python message class lazily, so that offline tools can read the table without a ROS install.
@@ -29,7 +31,7 @@ TAU = "selftrig/tau"
 TRANSMISSION_LOST = "selftrig/transmission_lost"
 TRUE_ERROR = "selftrig/true_error"
 PARTICLES = "selftrig/particles"
-READINESS = "selftrig/readiness"
+READINESS = "/selftrig/readiness"
 ROBOT_ODOM = "robot/odom"
 ROBOT_PATH = "robot/path"
 REFERENCE_ODOM = "reference/odom"
@@ -152,7 +154,8 @@ LATCHED_TOPICS: frozenset[str] = frozenset({NEXT_TRANSMISSION, READINESS})
 
 
 def topic_spec(topic: str) -> TopicSpec:
-    """Row of :data:`TOPICS` for ``topic``, accepting ``'/robot/pose'`` as well as ``'robot/pose'``.
+    """Row of :data:`TOPICS` for ``topic``, accepting ``'/robot/pose'`` as well as ``'robot/pose'``,
+    and a relative contract topic in a namespace (a fleet's ``'robot2/robot/pose'``).
 
     Raises
     ------
@@ -166,6 +169,11 @@ def topic_spec(topic: str) -> TopicSpec:
         return TOPICS[relative]
     if "/" + relative in TOPICS:
         return TOPICS["/" + relative]
+    parts = relative.split("/")
+    for start in range(1, len(parts)):
+        name = "/".join(parts[start:])
+        if name in TOPICS:
+            return TOPICS[name]
     raise KeyError(f"topic {topic!r} is not in the topic contract; known topics: {', '.join(TOPICS)}")
 
 

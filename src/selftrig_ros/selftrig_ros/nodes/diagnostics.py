@@ -51,14 +51,15 @@ class Diagnostics:
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
 
+    # Topic keys without a leading slash (received/clock, not received//clock), as the recorder's.
     def received(self, topic: str) -> None:
-        self.count(f"received/{topic}")
+        self.count(f"received/{topic.lstrip('/')}")
 
     def published(self, topic: str) -> None:
-        self.count(f"published/{topic}")
+        self.count(f"published/{topic.lstrip('/')}")
 
     def rejected(self, topic: str, reason: str, detail: str) -> None:
-        self.count(f"rejected/{topic}/{reason}")
+        self.count(f"rejected/{topic.lstrip('/')}/{reason}")
         self.throttled_warning(f"{topic}/{reason}", f"rejected {topic} ({reason}): {detail}")
 
     def latency(self, name: str, seconds: float) -> None:

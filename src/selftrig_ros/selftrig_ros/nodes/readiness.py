@@ -13,8 +13,9 @@ node reports its own side, and one node decides.
 Protocol
 --------
 Every node of a run (the graph nodes, the recorder, any observer such as a test probe) owns one
-:class:`Readiness`. It publishes one latched sample on ``selftrig/readiness``
-(diagnostic_msgs/DiagnosticStatus; republished only when it changes):
+:class:`Readiness`. It publishes one latched sample on ``/selftrig/readiness`` (global: one
+handshake per run, for every robot of a fleet; diagnostic_msgs/DiagnosticStatus), again when
+it changes, and every :data:`HEARTBEAT_PERIOD` until the run starts:
 
 ``name``
     the node's fully qualified name.
@@ -27,7 +28,7 @@ Every node of a run (the graph nodes, the recorder, any observer such as a test 
     OK when each of its writers has matched one reader per declared node that reads the topic
     (and at least as many as the graph shows), and each of its readers has matched one writer per
     declared node that writes the topic (and as many as the graph shows); WARN otherwise, with
-    what is missing in ``message`` (``ros2 topic echo selftrig/readiness`` shows who waits for what).
+    what is missing in ``message`` (``ros2 topic echo /selftrig/readiness`` shows who waits for what).
 ``values['state']``
     only the coordinator's: ``waiting``, ``go`` or ``running``.
 
@@ -44,6 +45,7 @@ graph (a restarted filter) sees ``running`` first and sends no start-up samples.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Callable, Iterable, Sequence
 
@@ -60,8 +62,14 @@ _INFRASTRUCTURE = ("/rosout", "/parameter_events", DIAGNOSTICS)
 EVALUATION_PERIOD = 0.05
 WAITING, GO, RUNNING = "waiting", "go", "running"
 _STATES = (WAITING, GO, RUNNING)
-#: A reader keeps this many samples: declarations of several nodes can arrive in one burst.
-_READER_DEPTH = 100
+#: A reader keeps this many samples: declarations of several nodes can arrive in one burst
+#: (the topic has one instance, so an overflow drops the oldest samples of any node).
+_READER_DEPTH = 1000
+#: Until the run starts, a node republishes its declaration this often [s] even when it did not
+#: change: a reader that lost a node's last sample (its queue overflowed while the node was busy
+#: starting; a fleet of three robots has eleven nodes declaring at once) gets it again, instead of
+#: waiting for it until the start-up timeout.
+HEARTBEAT_PERIOD = 1.0
 
 
 @dataclass(frozen=True)
@@ -182,6 +190,7 @@ class Readiness:
         self.coordinator_state = ""  # the last state seen from a coordinator ("" before any)
         self.declarations: dict[str, Declaration] = {}
         self._published: Declaration | None = None
+        self._published_at = 0.0
         # Latched (topics.LATCHED_TOPICS): a node that joins late receives every node's last sample.
         self._publisher = node.create_publisher(DiagnosticStatus, READINESS, topic_qos(READINESS))
         self._subscription = node.create_subscription(DiagnosticStatus, READINESS, self._on_declaration,
@@ -197,7 +206,7 @@ class Readiness:
     def _endpoints(self, endpoints) -> list:
         own = (self._publisher, self._subscription)
         return [e for e in endpoints if e not in own and e.topic_name not in _INFRASTRUCTURE
-                and not e.topic_name.endswith("/" + READINESS)]
+                and e.topic_name != READINESS]
 
     def evaluate(self) -> None:
         """Recount this node's matches against the declarations and publish its sample if it changed."""
@@ -215,8 +224,9 @@ class Readiness:
                                   ready=not missing, ready_for=frozenset(known),
                                   message="; ".join(missing) if missing else "ready", state=self.state)
         self.declarations[self.name] = declaration
-        if declaration != self._published:
-            self._published = declaration
+        now = time.monotonic()
+        if declaration != self._published or now - self._published_at > HEARTBEAT_PERIOD:
+            self._published, self._published_at = declaration, now
             self._publisher.publish(declaration.to_message())
 
     def missing(self, participants: Iterable[str]) -> list[str]:
