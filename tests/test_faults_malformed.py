@@ -17,7 +17,6 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
@@ -26,7 +25,7 @@ from std_msgs.msg import Header  # noqa: E402
 import faultutil  # noqa: E402
 from rosutil import private_context, wait_for  # noqa: E402
 from selftrig_ros.nodes.messages import NS_PER_S, contract_class, stamp_ns, to_stamp, topic_qos  # noqa: E402
-from selftrig_ros.nodes.runtime import RunComplete  # noqa: E402
+from selftrig_ros.nodes.runtime import RunComplete, make_executor, spin_once  # noqa: E402
 from selftrig_ros.nodes.readiness import Readiness  # noqa: E402
 
 DOMAIN_FILTER, DOMAIN_CONTROLLER, DOMAIN_PLANT = 70, 71, 72
@@ -65,7 +64,7 @@ def _inject_all(node, injector: Injector, executor, topics: dict[str, dict], now
     rows = []
     for topic, options in topics.items():
         wait_for(lambda: injector.pubs[topic].get_subscription_count() > 0, 10.0,
-                 step=lambda: executor.spin_once(timeout_sec=0.01), what=f"{topic} discovery")
+                 step=lambda: spin_once(executor, 0.01), what=f"{topic} discovery")
         messages = [(None, faultutil.valid_message(topic, now_ns()))]
         last_ns = stamp_ns(messages[0][1].stamp if isinstance(messages[0][1], Header) else messages[0][1].header.stamp)
         messages += [(kind, faultutil.malformed_message(topic, kind, now_ns(), last_ns))
@@ -79,7 +78,7 @@ def _inject_all(node, injector: Injector, executor, topics: dict[str, dict], now
             def step():
                 nonlocal crashes
                 try:
-                    executor.spin_once(timeout_sec=0.01)
+                    spin_once(executor, 0.01)
                 except Exception:  # a callback raised: exactly what must never happen
                     crashes += 1
 
@@ -107,7 +106,7 @@ def _assert_all_rejected(rows: list[dict]) -> None:
 def _set_clock(injector, node, executor, t_ns: int) -> None:
     def step():
         injector.clock.publish(ClockMsg(clock=to_stamp(t_ns)))
-        executor.spin_once(timeout_sec=0.02)
+        spin_once(executor, 0.02)
     wait_for(lambda: node.get_clock().now().nanoseconds == t_ns, 10.0, step=step, what="the node clock")
 
 
@@ -128,7 +127,7 @@ def test_particle_filter_rejects_every_defect_and_keeps_filtering():
                                                                   Parameter("command_wait", value=0.0)])
         injector = Injector(ctx, topics)
         injector.listen("selftrig/estimate")
-        executor = SingleThreadedExecutor(context=ctx)
+        executor = make_executor(context=ctx)
         for n in (pf, injector):
             executor.add_node(n)
         try:
@@ -138,18 +137,18 @@ def test_particle_filter_rejects_every_defect_and_keeps_filtering():
             assert "time_resets" not in pf.diagnostics.counters, "an out-of-order message reset the filter"
             estimates = injector.received.setdefault("selftrig/estimate", [])
             # The valid pair at T initialised the filter; the next transmission is filtered.
-            wait_for(lambda: len(estimates) == 1, 10.0, step=lambda: executor.spin_once(timeout_sec=0.01),
+            wait_for(lambda: len(estimates) == 1, 10.0, step=lambda: spin_once(executor, 0.01),
                      what="the estimate of the valid pair")
             _set_clock(injector, pf, executor, T_NS + NS_PER_S // 5)
             _pair(injector, T_NS + NS_PER_S // 5)
-            wait_for(lambda: len(estimates) == 2, 10.0, step=lambda: executor.spin_once(timeout_sec=0.01),
+            wait_for(lambda: len(estimates) == 2, 10.0, step=lambda: spin_once(executor, 0.01),
                      what="the estimate after the injections")
             assert stamp_ns(estimates[1].header.stamp) == T_NS + NS_PER_S // 5
             assert np.isfinite(estimates[1].pose.covariance).all()
             # A genuine sim reset: the clock jumps back, then data follows it.
             _set_clock(injector, pf, executor, 2 * NS_PER_S)
             _pair(injector, 2 * NS_PER_S)
-            wait_for(lambda: len(estimates) == 3, 10.0, step=lambda: executor.spin_once(timeout_sec=0.01),
+            wait_for(lambda: len(estimates) == 3, 10.0, step=lambda: spin_once(executor, 0.01),
                      what="the estimate after the sim reset")
             assert pf.diagnostics.counters["time_resets"] == 1
             assert stamp_ns(estimates[2].header.stamp) == 2 * NS_PER_S
@@ -168,7 +167,7 @@ def test_trigger_controller_rejects_every_defect_and_keeps_deciding():
             Parameter("policy", value="tau_max"), Parameter("problem_set", value="tau_max=constant:0.25")])
         injector = Injector(ctx, topics)
         injector.listen("cmd_vel")
-        executor = SingleThreadedExecutor(context=ctx)
+        executor = make_executor(context=ctx)
         for n in (controller, injector):
             executor.add_node(n)
         try:
@@ -186,7 +185,7 @@ def test_trigger_controller_rejects_every_defect_and_keeps_deciding():
                     faultutil.valid_message("selftrig/reference_measurement", stamp))
                 injector.pubs["selftrig/estimate"].publish(faultutil.valid_message("selftrig/estimate", stamp))
                 wait_for(lambda: commands and stamp_ns(commands[-1].header.stamp) == stamp, 10.0,
-                         step=lambda: executor.spin_once(timeout_sec=0.01), what=f"the command for {stamp} ns")
+                         step=lambda: spin_once(executor, 0.01), what=f"the command for {stamp} ns")
                 assert np.isfinite([commands[-1].twist.linear.x, commands[-1].twist.angular.z]).all()
             assert controller.diagnostics.counters["time_resets"] == 1
             assert [stamp_ns(c.header.stamp) for c in commands] == [T_NS, T_NS + NS_PER_S // 4, 2 * NS_PER_S]
@@ -213,13 +212,13 @@ def test_plant_rejects_every_defect_and_finishes_its_run():
             injector.pubs["reference/pose"].publish(faultutil.valid_message("reference/pose", 0))
             injector.pubs["selftrig/next_transmission"].publish(Header(stamp=to_stamp(0)))
         injector.join(startup_samples)
-        executor = SingleThreadedExecutor(context=ctx)
+        executor = make_executor(context=ctx)
         for n in (plant, injector):
             executor.add_node(n)
         try:
-            wait_for(lambda: plant._phase != "startup", 20.0, step=lambda: executor.spin_once(timeout_sec=0.02),
+            wait_for(lambda: plant.phase != "startup", 20.0, step=lambda: spin_once(executor, 0.02),
                      what="plant start-up")
-            wait_for(lambda: plant.t_ns > 8 * NS_PER_S, 20.0, step=lambda: executor.spin_once(timeout_sec=0.01),
+            wait_for(lambda: plant.t_ns > 8 * NS_PER_S, 20.0, step=lambda: spin_once(executor, 0.01),
                      what="sim time to pass max_age")
             rows = _inject_all(plant, injector, executor,
                                {"cmd_vel": {}, "reference/pose": {}, "reference/twist": {},
@@ -227,10 +226,10 @@ def test_plant_rejects_every_defect_and_finishes_its_run():
                                lambda: plant.t_ns)
             _assert_all_rejected(rows)
             with pytest.raises(RunComplete):
-                wait_for(lambda: False, 30.0, step=lambda: executor.spin_once(timeout_sec=0.01), what="end of run")
+                wait_for(lambda: False, 30.0, step=lambda: spin_once(executor, 0.01), what="end of run")
             assert plant.t_ns == 40 * NS_PER_S
-            assert np.isfinite(plant.pose).all() and np.isfinite(plant.u).all()
-            assert np.abs(plant.u).max() < 10.0, "a malformed command reached the robot"
+            assert np.isfinite(plant.robots[0].pose).all() and np.isfinite(plant.robots[0].u).all()
+            assert np.abs(plant.robots[0].u).max() < 10.0, "a malformed command reached the robot"
         finally:
             executor.shutdown()
             plant.destroy_node()

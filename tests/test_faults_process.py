@@ -214,12 +214,12 @@ def test_watchdog_is_not_postponed_by_fallback_transmissions():
             executor.add_node(node)
         spin = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
         try:
-            wait_for(lambda: plant._phase != "startup", 20.0, step=spin, what="plant start-up")
-            wait_for(lambda: plant.watchdog_stopped, 30.0, step=spin, what="the watchdog")
-            due = plant.transmissions[3][0]  # the first transmission nobody answered
+            wait_for(lambda: plant.phase != "startup", 20.0, step=spin, what="plant start-up")
+            wait_for(lambda: plant.robots[0].watchdog_stopped, 30.0, step=spin, what="the watchdog")
+            due = plant.robots[0].transmissions[3][0]  # the first transmission nobody answered
             wait_for(lambda: fake.stopped_since(due) is not None, 30.0, step=spin, what="robot/pose of the stop")
             assert WATCHDOG_S * NS_PER_S <= fake.stopped_since(due) - due <= (WATCHDOG_S + 0.02) * NS_PER_S
-            assert sum(1 for t, scheduled in plant.transmissions if t > due and not scheduled) >= 4, \
+            assert sum(1 for t, scheduled in plant.robots[0].transmissions if t > due and not scheduled) >= 4, \
                 "fallback transmissions came more often than the watchdog timeout"
             assert plant.diagnostics.counters["watchdog_stops"] == 1
         finally:

@@ -17,6 +17,7 @@ import pytest
 from selftrig_ros.launcher import GRAPH_NODES
 
 LAUNCH_FILE = Path(__file__).resolve().parents[1] / "src" / "selftrig_ros" / "launch" / "selftrig.launch.py"
+FLEET_LAUNCH_FILE = LAUNCH_FILE.with_name("fleet.launch.py")
 
 
 class _Recorded:
@@ -47,14 +48,25 @@ def _stand_ins() -> dict[str, types.ModuleType]:
     return modules
 
 
+def _load(path: Path):
+    spec = importlib.util.spec_from_file_location(path.stem.replace(".", "_"), path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.fixture
 def launch_file(monkeypatch):
     for name, module in _stand_ins().items():
         monkeypatch.setitem(sys.modules, name, module)
-    spec = importlib.util.spec_from_file_location("selftrig_launch", LAUNCH_FILE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return _load(LAUNCH_FILE)
+
+
+@pytest.fixture
+def fleet_launch_file(monkeypatch):
+    for name, module in _stand_ins().items():
+        monkeypatch.setitem(sys.modules, name, module)
+    return _load(FLEET_LAUNCH_FILE)
 
 
 def _nodes(launch_file, **arguments):
@@ -63,17 +75,25 @@ def _nodes(launch_file, **arguments):
     context = {**declared, **arguments}
     opaque = next(a for a in description.args[0] if type(a).__name__ == "OpaqueFunction")
     actions = opaque.kwargs["function"](context)
-    return declared, {a.kwargs["name"]: a.kwargs for a in actions if type(a).__name__ == "Node"}
+    nodes = [a.kwargs for a in actions if type(a).__name__ == "Node"]
+    keyed = {f"{(n['namespace'] or '').rstrip('/')}/{n['name']}".lstrip("/"): n for n in nodes}
+    assert len(keyed) == len(nodes), "two nodes with one fully qualified name"
+    return declared, keyed
 
 
 def test_every_argument_is_declared_and_empty_keeps_the_parameter_file(launch_file):
     declared, nodes = _nodes(launch_file)
-    assert set(declared) == {"params_file", "namespace", "policy", "duration", "real_time_factor", "record",
-                             "use_sim_time"}
+    assert set(declared) == {"params_file", "namespace", "robots", "policy", "duration", "real_time_factor",
+                             "record", "use_sim_time"}
     assert declared["params_file"] == "/share/selftrig_ros/config/selftrig.yaml"
     assert set(nodes) == set(GRAPH_NODES)
-    for node in nodes.values():
-        assert node["parameters"] == [declared["params_file"]] and node["namespace"] is None
+    for name, node in nodes.items():
+        assert node["namespace"] is None
+        if name != "plant_sim":
+            assert node["parameters"] == [declared["params_file"]]
+    # The coordinator is told what this launch starts: one robot in its namespace, the three nodes.
+    assert nodes["plant_sim"]["parameters"][1] == {
+        "robots": [""], "participants": ["reference_generator", "particle_filter", "trigger_controller"]}
 
 
 def test_arguments_become_typed_overrides_as_in_selftrig_graph(launch_file, tmp_path):
@@ -81,19 +101,37 @@ def test_arguments_become_typed_overrides_as_in_selftrig_graph(launch_file, tmp_
 
     _, nodes = _nodes(launch_file, namespace="/robot1", policy="periodic", duration="30", real_time_factor="2",
                       record=str(tmp_path / "bag"), use_sim_time="true")
-    assert set(nodes) == set(GRAPH_NODES) | {"recorder"}
+    assert set(nodes) == {f"robot1/{n}" for n in GRAPH_NODES + ("recorder",)}
     expected = run_overrides(duration=30.0, real_time_factor=2.0, policy="periodic", record=str(tmp_path / "bag"),
                              use_sim_time=True)
     for name, node in nodes.items():
         assert node["namespace"] == "/robot1"
-        assert node["parameters"][1:] == ([expected[name]] if expected.get(name) else []), name
+        if name != "robot1/plant_sim":
+            assert node["parameters"][1:] == ([expected[name.split("/")[-1]]] if expected.get(name.split("/")[-1])
+                                              else []), name
+    nodes = {name.split("/")[-1]: node for name, node in nodes.items()}
     plant = nodes["plant_sim"]["parameters"][1]
     assert plant["duration"] == 30.0 and isinstance(plant["duration"], float)  # 30 (int) would be refused
     assert "recorder" in plant["participants"] and "use_sim_time" not in plant
     assert nodes["recorder"]["parameters"][1]["bag_path"] == str(tmp_path / "bag")
 
 
-@pytest.mark.parametrize("argument, value, reason", [("duration", "long", "not a number"),
+def test_a_fleet_is_one_plant_and_three_nodes_per_robot_namespace(launch_file, fleet_launch_file, tmp_path):
+    _, nodes = _nodes(launch_file, robots="3", namespace="/lab", record=str(tmp_path / "bag"))
+    robot_nodes = ("reference_generator", "particle_filter", "trigger_controller")
+    expected = {"lab/plant_sim", "lab/recorder"} | {f"lab/robot{k}/{n}" for k in (1, 2, 3) for n in robot_nodes}
+    assert set(nodes) == expected
+    plant = nodes["lab/plant_sim"]["parameters"][1]
+    assert plant["robots"] == ["robot1", "robot2", "robot3"]
+    assert sorted(plant["participants"]) == sorted([f"robot{k}/{n}" for k in (1, 2, 3) for n in robot_nodes]
+                                                   + ["recorder"])
+    topics = nodes["lab/recorder"]["parameters"][1]["topics"]
+    assert "robot3/selftrig/measurement" in topics and "/clock" in topics and "selftrig/measurement" not in topics
+    declared, fleet = _nodes(fleet_launch_file)
+    assert declared["robots"] == "4" and len(fleet) == 1 + 4 * 3
+
+
+@pytest.mark.parametrize("argument, value, reason", [("duration", "long", "not a number"), ("robots", "two", "integer"),
                                                      ("use_sim_time", "yes", "true or false")])
 def test_a_bad_argument_is_refused_naming_it(launch_file, argument, value, reason):
     with pytest.raises(ValueError, match=f"{argument}:='{value}'.*{reason}"):

@@ -16,7 +16,6 @@ import pytest
 pytest.importorskip("rclpy")
 
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
@@ -30,7 +29,7 @@ from selftrig_ros.nodes.parameters import ParameterError  # noqa: E402
 from selftrig_ros.nodes.plant_sim import PlantSim  # noqa: E402
 from selftrig_ros.nodes.readiness import GO, Readiness  # noqa: E402
 from selftrig_ros.nodes.reference_generator import ReferenceGenerator  # noqa: E402
-from selftrig_ros.nodes.runtime import RunComplete  # noqa: E402
+from selftrig_ros.nodes.runtime import RunComplete, make_executor, spin_once  # noqa: E402
 
 DOMAIN_ID = 53
 
@@ -42,14 +41,14 @@ def ctx():
 
 
 def _executor(ctx, *nodes):
-    executor = SingleThreadedExecutor(context=ctx)
+    executor = make_executor(context=ctx)
     for node in nodes:
         executor.add_node(node)
     return executor
 
 
 def _spin(executor):
-    return lambda: executor.spin_once(timeout_sec=0.01)
+    return lambda: spin_once(executor, 0.01)
 
 
 def _twist(stamp_ns_value: int, frame: str, v: float, w: float) -> TwistStamped:
@@ -115,7 +114,7 @@ def _say_go(executor, coordinator: Readiness, participant: str) -> None:
 
 def _start(executor, plant: PlantSim, probe: FakeController) -> None:
     """Spin until the handshake is done and the plant has left its start-up phase."""
-    wait_for(lambda: plant._phase != "startup", 20.0, step=_spin(executor), what="plant start-up")
+    wait_for(lambda: plant.phase != "startup", 20.0, step=_spin(executor), what="plant start-up")
 
 
 # ------------------------------------------------------------------ parameters
@@ -181,12 +180,12 @@ def test_plant_transmits_exactly_at_the_scheduled_instants(ctx):
         _start(executor, plant, probe)
         with pytest.raises(RunComplete):
             wait_for(lambda: False, 30.0, step=_spin(executor), what="the plant's end of run")
-        executor.spin_once(timeout_sec=0.05)
-        sent = [t for t, _scheduled in plant.transmissions]
+        spin_once(executor, 0.05)
+        sent = [t for t, _scheduled in plant.robots[0].transmissions]
         assert len(sent) > 8
         assert sent == probe.scheduled[: len(sent)], "transmission instants differ from the schedule"
         assert probe.measurements == sent
-        assert all(scheduled for _t, scheduled in plant.transmissions)
+        assert all(scheduled for _t, scheduled in plant.robots[0].transmissions)
         assert plant.t_ns == 3 * NS_PER_S
         assert "fallback_transmissions" not in plant.diagnostics.counters
     finally:
@@ -201,7 +200,7 @@ def test_plant_sleeps_between_events_and_keeps_clock_to_its_grid(ctx, monkeypatc
     tick = PlantSim._tick
 
     def counted_tick(self):
-        if self._phase != "startup":
+        if self.phase != "startup":
             running_ticks.append(self.t_ns)
         tick(self)
 
@@ -221,7 +220,7 @@ def test_plant_sleeps_between_events_and_keeps_clock_to_its_grid(ctx, monkeypatc
         running = [s for s in clock_stamps if s > 0]
         # The grid, each instant once; none at the transmissions (reference_max_age 0: no reference wait).
         assert running == list(range(50_000_000, 600_000_001, 50_000_000)), running
-        assert any(t % 50_000_000 for t, _scheduled in plant.transmissions)
+        assert any(t % 50_000_000 for t, _scheduled in plant.robots[0].transmissions)
         # Events in 0.6 s: 13 clock instants, 4 transmissions (each ended by two answers) and the
         # end; polling every tick_period (2 ms) would take about 300 ticks.
         assert len(running_ticks) <= 60, f"{len(running_ticks)} ticks in 0.6 s at real time"
@@ -237,17 +236,17 @@ def test_watchdog_stops_the_robot_when_commands_stop(ctx):
     executor = _executor(ctx, plant, probe)
     try:
         _start(executor, plant, probe)
-        wait_for(lambda: plant.watchdog_stopped, 30.0, step=_spin(executor), what="the watchdog")
+        wait_for(lambda: plant.robots[0].watchdog_stopped, 30.0, step=_spin(executor), what="the watchdog")
         last_answered = probe.measurements[1]
         assert plant.t_ns >= last_answered + 0.2 * NS_PER_S
-        assert plant.u.tolist() == [0.0, 0.0]
-        pose = plant.pose.copy()
+        assert plant.robots[0].u.tolist() == [0.0, 0.0]
+        pose = plant.robots[0].pose.copy()
         wait_for(lambda: plant.t_ns > last_answered + 1.5 * NS_PER_S, 30.0, step=_spin(executor), what="time")
-        np.testing.assert_array_equal(plant.pose, pose)
+        np.testing.assert_array_equal(plant.robots[0].pose, pose)
         counters = plant.diagnostics.counters
         assert counters["watchdog_stops"] >= 1
         assert counters["fallback_transmissions"] >= 1, "no schedule: the plant falls back to fallback_interval"
-        fallback_times = [t for t, scheduled in plant.transmissions if not scheduled]
+        fallback_times = [t for t, scheduled in plant.robots[0].transmissions if not scheduled]
         assert fallback_times[0] == probe.scheduled[2] + 0.5 * NS_PER_S
     finally:
         executor.shutdown()
@@ -270,7 +269,7 @@ def test_plant_rejects_and_counts_malformed_messages_without_crashing(ctx):
                  10.0, step=_spin(executor), what="the rejects to be counted")
         with pytest.raises(RunComplete):
             wait_for(lambda: False, 30.0, step=_spin(executor), what="the plant's end of run")
-        assert all(np.isfinite(plant.pose))
+        assert all(np.isfinite(plant.robots[0].pose))
         assert plant.diagnostics.snapshot()["rejected/cmd_vel/non_finite"] == "1"
     finally:
         executor.shutdown()
@@ -618,6 +617,7 @@ def test_params_yaml_matches_the_node_parameters_and_launch_file_compiles():
         values = dict(sections[f"/**/{node}"]["ros__parameters"])
         # rclpy's own parameter: sim time everywhere but in the plant, which owns it.
         assert values.pop("use_sim_time", False) is (node != "plant_sim"), node
+        assert values.pop("executor") in ("single", "events"), node  # the base class's (nodes.parameters)
         fields = {f.name: f for f in dataclasses.fields(params)}
         # Nodes with a `problem` parameter take those fields from the problem: the file leaves them out.
         checked = set(NODE_PARAMETERS) & set(fields) if "problem" in fields else set()

@@ -279,7 +279,7 @@ def stop_graph(workdir: Path, state: str, kind: str) -> list[Outcome]:
         controller = nodes.processes["trigger_controller"]
         controller.send_signal(signal.SIGSTOP)
         probe.latest.pop("plant_sim", None)
-        _wait(lambda: probe.latest.get("plant_sim", {}).get("status/phase", "").startswith("await_"), probe, 30.0,
+        _wait(lambda: probe.latest.get("plant_sim", {}).get("status/phase", "") == "holding", probe, 30.0,
               "the plant's lockstep wait", nodes)
         others = tuple(n for n in NODES if n != "trigger_controller")
         outcomes += nodes.await_exit(others, nodes.send(others, kind), state, kind)

@@ -15,6 +15,7 @@
 
 /**/plant_sim:
   ros__parameters:
+    executor: single              # single (SingleThreadedExecutor) | events (rclpy's experimental EventsExecutor: less CPU)
     duration: 12.0                 # sim seconds; then the plant ends the run (exit 0)
     real_time_factor: 1.0          # sim seconds per wall second
     max_step: 0.05                 # largest wall interval credited to one tick [s]
@@ -31,6 +32,9 @@
     nu_half_width: [0.15, 0.15, 0.15]
     reference_noise_half_width: [0.15, 0.15]
     initial_pose: [0.0, -0.5, 0.0] # R1's initial world pose (x, y, theta)
+    # the robots, each a namespace relative to the plant's; [""] = one robot in the plant's own
+    # namespace (`selftrig graph --robots N` / fleet.launch.py set robot1 ... robotN)
+    robots: [""]
     # hold t = 0 until these nodes matched every peer (nodes.readiness); the launchers add the recorder
     participants: ["reference_generator", "particle_filter", "trigger_controller"]
     startup_timeout: 60.0          # wall seconds to wait for the graph at t = 0
@@ -40,6 +44,7 @@
 
 /**/reference_generator:
   ros__parameters:
+    executor: single
     use_sim_time: true
     rate: 50.0                     # [Hz sim]
     schedule_starts: [0.0, 1.83, 8.8]
@@ -54,6 +59,7 @@
 
 /**/particle_filter:
   ros__parameters:
+    executor: single
     use_sim_time: true
     problem: paper                 # preset (paper | tradeoff) or problem YAML path
     problem_set: ""                # e.g. "noise.nu_half_width=[0.1, 0.1, 0.1]"
@@ -72,6 +78,7 @@
 
 /**/trigger_controller:
   ros__parameters:
+    executor: single
     use_sim_time: true
     problem: paper                 # preset (paper | tradeoff) or problem YAML path; tau_max is part of it
     problem_set: ""                # e.g. "tau_max=constant:0.3; cost.sampling_cost=5"
@@ -87,6 +94,7 @@
 
 /**/robot_bridge:                 # in place of plant_sim, for a robot that publishes nav_msgs/Odometry
   ros__parameters:
+    executor: single
     use_sim_time: true             # the simulator's /clock; false on a real robot (wall clock)
     odom_topic: "odom"
     robot_cmd_topic: "diff_drive_controller/cmd_vel"

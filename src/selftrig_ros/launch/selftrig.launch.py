@@ -4,8 +4,11 @@ Arguments (`ros2 launch selftrig_ros selftrig.launch.py --show-args`); each one 
 the value of the parameter file, which is the one source of the defaults:
 
     params_file       YAML with one /**/node section per node (default: the package's config/selftrig.yaml)
-    namespace         namespace of every node, e.g. /robot1 (default: none). /clock stays global:
-                      one graph per ROS domain until the fleet lands.
+    namespace         namespace of every node, e.g. /lab (default: none). /clock and
+                      /selftrig/readiness stay global: one run per ROS domain.
+    robots            fleet size N: one plant_sim simulating robot1 ... robotN, and a reference
+                      generator, filter and controller per robot in <namespace>/robotk (default 1:
+                      one robot, no robot namespace). fleet.launch.py is this file with robots 4.
     policy            adp | tau_max | periodic | event
     duration          sim seconds until plant_sim ends the run
     real_time_factor  sim seconds per wall second
@@ -27,10 +30,11 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from selftrig_ros.launcher import GRAPH_NODES, run_overrides
+from selftrig_ros.launcher import GRAPH_NODES, plan_graph, run_overrides
 
 ARGUMENTS = {
-    "namespace": "namespace of every node, e.g. /robot1 (empty: none)",
+    "namespace": "namespace of every node, e.g. /lab (empty: none)",
+    "robots": "fleet size N: robot1 ... robotN on one plant_sim (empty: 1, one robot without a robot namespace)",
     "policy": "triggering policy: adp | tau_max | periodic | event (empty: the parameter file's)",
     "duration": "sim seconds until plant_sim ends the run (empty: the parameter file's)",
     "real_time_factor": "sim seconds per wall second (empty: the parameter file's)",
@@ -44,6 +48,13 @@ def _float(name: str, text: str) -> float:
         return float(text)
     except ValueError:
         raise ValueError(f"launch argument {name}:={text!r} is not a number") from None
+
+
+def _count(name: str, text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"launch argument {name}:={text!r} is not an integer") from None
 
 
 def _boolean(name: str, text: str) -> bool:
@@ -62,18 +73,26 @@ def _nodes(context):
         record=os.path.abspath(value["record"]) if value["record"] else None,
         use_sim_time=_boolean("use_sim_time", value["use_sim_time"]) if value["use_sim_time"] else None)
     names = GRAPH_NODES + (("recorder",) if value["record"] else ())
-    nodes = {name: Node(package="selftrig_ros", executable=name, name=name, namespace=value["namespace"] or None,
-                        parameters=[params_file] + ([overrides[name]] if overrides.get(name) else []),
-                        output="screen")
-             for name in names}
+    robots = _count("robots", value["robots"]) if value["robots"] else 1
+    base = value["namespace"].strip("/")
+    nodes = {}
+    for planned in plan_graph(names, overrides, robots=robots):
+        namespace = "/".join(part for part in (base, planned.namespace) if part)
+        nodes[planned.key] = Node(package="selftrig_ros", executable=planned.executable, name=planned.executable,
+                                  namespace=f"/{namespace}" if namespace else None,
+                                  parameters=[params_file] + ([planned.parameters] if planned.parameters else []),
+                                  output="screen")
     return list(nodes.values()) + [
         RegisterEventHandler(OnProcessExit(target_action=nodes["plant_sim"], on_exit=[EmitEvent(event=Shutdown())]))]
 
 
-def generate_launch_description():
+def generate_launch_description(defaults: dict[str, str] | None = None):
+    """The launch description; ``defaults`` replace the arguments' empty defaults (fleet.launch.py)."""
+    defaults = defaults or {}
     default_params = os.path.join(get_package_share_directory("selftrig_ros"), "config", "selftrig.yaml")
     return LaunchDescription(
         [DeclareLaunchArgument("params_file", default_value=default_params,
                                description="YAML parameter file with one /**/node section per node")]
-        + [DeclareLaunchArgument(name, default_value="", description=text) for name, text in ARGUMENTS.items()]
+        + [DeclareLaunchArgument(name, default_value=defaults.get(name, ""), description=text)
+           for name, text in ARGUMENTS.items()]
         + [OpaqueFunction(function=_nodes)])

@@ -2,6 +2,10 @@
 
 The same executables that ``ros2 run`` / ``ros2 launch`` would start (the colcon install's
 ``lib/selftrig_ros/<node>``) run with ``--ros-args --params-file <yaml> -p name:=value ...``.
+:func:`plan_graph` says which processes a run has, in which namespace, with which overrides; the
+launch files use the same plan. A fleet of N robots is one plant_sim (one /clock) simulating
+robot1 ... robotN, and per robot a reference generator, filter and controller in ``/robotk``;
+one robot (N = 1) is the fleet of one, in the graph's own namespace.
 The run ends when plant_sim exits (it reaches ``duration``); the other nodes then get SIGINT,
 SIGTERM after ``stop_timeout``, SIGQUIT (stack dump to the node's log) after another and SIGKILL
 1 s later. Any node that exits
@@ -29,6 +33,10 @@ from typing import Any, Mapping
 from selftrig_ros.core.errors import SelftrigError
 
 GRAPH_NODES = ("reference_generator", "plant_sim", "particle_filter", "trigger_controller")
+#: The nodes of which a fleet runs one per robot (in the robot's namespace).
+ROBOT_NODES = ("reference_generator", "particle_filter", "trigger_controller")
+#: The largest fleet `selftrig graph --robots` and fleet.launch.py accept.
+MAX_ROBOTS = 64
 #: The nodes that coordinate the start-up handshake: plant_sim (a simulated robot, which also
 #: ends the run) or robot_bridge (any robot's odometry; the run ends when it is stopped).
 COORDINATORS = ("plant_sim", "robot_bridge")
@@ -78,19 +86,21 @@ def format_parameter(value: Any) -> str:
     if isinstance(value, float):
         return repr(value)
     if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(format_parameter(v) for v in value) + "]"
+        # Strings quoted inside arrays: [''] is an array of one empty string, [] has no type.
+        return "[" + ", ".join("'" + v.replace("'", "''") + "'" if isinstance(v, str) else format_parameter(v)
+                               for v in value) + "]"
     return str(value)
 
 
 def run_overrides(*, duration: float | None = None, real_time_factor: float | None = None,
                   policy: str | None = None, fallback: str | None = None, record: str | None = None,
-                  use_sim_time: bool | None = None) -> dict[str, dict[str, Any]]:
+                  use_sim_time: bool | None = None, executor: str | None = None) -> dict[str, dict[str, Any]]:
     """Node parameter overrides for one run, shared by ``selftrig graph`` and the launch files.
 
     Every argument left None keeps the parameter file's value: config/selftrig.yaml is the one
-    source of the defaults. ``record`` is the bag path of the recorder (which then takes part in
-    the start-up handshake); ``use_sim_time`` applies to every node but plant_sim, which owns
-    sim time.
+    source of the defaults. ``record`` is the bag path of the recorder (:func:`plan_graph` makes
+    it a participant of the start-up handshake); ``use_sim_time`` applies to every node but
+    plant_sim, which owns sim time; ``executor`` (nodes.runtime.EXECUTORS) to every graph node.
     """
     overrides: dict[str, dict[str, Any]] = {"plant_sim": {}, "trigger_controller": {}}
     if duration is not None:
@@ -104,11 +114,84 @@ def run_overrides(*, duration: float | None = None, real_time_factor: float | No
     if record is not None:
         overrides["recorder"] = {"bag_path": str(record)}
         nodes.append("recorder")
-        overrides["plant_sim"]["participants"] = nodes
     if use_sim_time is not None:
         for node in nodes:
             overrides.setdefault(node, {})["use_sim_time"] = bool(use_sim_time)
+    if executor is not None:
+        for node in GRAPH_NODES:
+            overrides.setdefault(node, {})["executor"] = executor
     return overrides
+
+
+def robot_names(robots: int) -> tuple[str, ...]:
+    """The robots' namespaces, relative to the graph's: ``("",)`` for one, robot1 ... robotN for a fleet."""
+    if not isinstance(robots, int) or isinstance(robots, bool) or not 1 <= robots <= MAX_ROBOTS:
+        raise LaunchError(f"robots must be an integer in [1, {MAX_ROBOTS}], got {robots!r}")
+    return ("",) if robots == 1 else tuple(f"robot{k}" for k in range(1, robots + 1))
+
+
+def fleet_topics(robots: tuple[str, ...]) -> list[str]:
+    """The recorder's topics for ``robots``: every contract topic of every robot, the global ones once."""
+    from selftrig_ros.topics import TOPICS
+
+    global_topics = [t for t in TOPICS if t.startswith("/")]
+    return global_topics + [f"{robot}/{t}" if robot else t for robot in robots for t in TOPICS
+                            if not t.startswith("/")]
+
+
+@dataclass(frozen=True)
+class PlannedNode:
+    """One process of a run: ``key`` names it (``particle_filter``, ``robot2/particle_filter``)."""
+
+    key: str
+    executable: str
+    namespace: str
+    parameters: dict[str, Any]
+
+
+def plan_graph(nodes: tuple[str, ...], overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
+               robots: int = 1, observers: tuple[str, ...] = ()) -> list[PlannedNode]:
+    """The processes of a run of ``nodes`` for a fleet of ``robots`` (shared by Graph and the launch files).
+
+    Every node of :data:`ROBOT_NODES` in ``nodes`` runs once per robot, in the robot's namespace
+    (none for one robot); the others (plant_sim or robot_bridge, the recorder) once, in the
+    graph's namespace. ``overrides`` are per executable and apply to each of its processes. The
+    coordinator gets ``robots`` (plant_sim) and ``participants``: every other process and the
+    ``observers``, unless ``overrides`` set them; a fleet's recorder records every robot's topics.
+
+    Raises
+    ------
+    LaunchError
+        Without exactly one coordinator, with overrides for nodes that are not started, a
+        robot_bridge fleet (a bridge serves one robot), or ``robots`` out of range.
+    """
+    overrides = {name: dict(values) for name, values in (overrides or {}).items()}
+    unknown = sorted(set(overrides) - set(nodes))
+    if unknown:
+        raise LaunchError(f"overrides for nodes that are not started: {', '.join(unknown)}")
+    coordinators = [n for n in COORDINATORS if n in nodes]
+    if len(coordinators) != 1:
+        raise LaunchError(f"the graph needs exactly one of {', '.join(COORDINATORS)} (it starts the run), "
+                          f"got {coordinators or 'none'}")
+    names = robot_names(robots)
+    if coordinators[0] == "robot_bridge" and robots > 1:
+        raise LaunchError("robot_bridge serves one robot: start one graph per robot (one ROS domain each)")
+    planned = []
+    for node in nodes:
+        parameters = overrides.get(node, {})
+        if node in ROBOT_NODES:
+            planned += [PlannedNode(f"{robot}/{node}" if robot else node, node, robot, dict(parameters))
+                        for robot in names]
+        else:
+            if node == "recorder" and robots > 1:
+                parameters.setdefault("topics", fleet_topics(names))
+            planned.append(PlannedNode(node, node, "", parameters))
+    coordinator = next(p for p in planned if p.executable == coordinators[0])
+    if coordinator.executable == "plant_sim":
+        coordinator.parameters.setdefault("robots", list(names))
+    coordinator.parameters.setdefault("participants", [p.key for p in planned if p is not coordinator]
+                                      + list(observers))
+    return planned
 
 
 @dataclass
@@ -148,7 +231,8 @@ class Graph:
     log_dir : one ``<node>.log`` per process (stdout and stderr) plus ROS's own logs.
     params_file : YAML with one ``/**/<node>`` section per node.
     overrides : ``{node: {parameter: value}}`` applied with ``-p`` after the file.
-    nodes : executables to start (plant_sim must be one of them).
+    nodes : executables to start (plant_sim or robot_bridge must be one of them).
+    robots : fleet size (:func:`plan_graph`): each of :data:`ROBOT_NODES` runs once per robot.
     observers : names of nodes outside the launch that the run must wait for (a test probe, a
         fault injector): the plant's ``participants`` are every started node and these
         (nodes.readiness), unless ``overrides`` set them.
@@ -158,29 +242,20 @@ class Graph:
 
     def __init__(self, *, domain_id: int, log_dir: Path, params_file: Path | None = None,
                  overrides: Mapping[str, Mapping[str, Any]] | None = None,
-                 nodes: tuple[str, ...] = GRAPH_NODES, observers: tuple[str, ...] = (), install: Path | None = None,
-                 stop_timeout: float = 10.0, realtime_priority: int = 0) -> None:
+                 nodes: tuple[str, ...] = GRAPH_NODES, robots: int = 1, observers: tuple[str, ...] = (),
+                 install: Path | None = None, stop_timeout: float = 10.0, realtime_priority: int = 0) -> None:
         self.install = Path(install or default_install())
         self.params_file = Path(params_file or default_params_file(self.install))
         if not self.params_file.is_file():
             raise LaunchError(f"parameter file {self.params_file} does not exist")
-        unknown = sorted(set(overrides or {}) - set(nodes))
-        if unknown:
-            raise LaunchError(f"overrides for nodes that are not started: {', '.join(unknown)}")
-        coordinators = [n for n in COORDINATORS if n in nodes]
-        if len(coordinators) != 1:
-            raise LaunchError(f"the graph needs exactly one of {', '.join(COORDINATORS)} (it starts the run), "
-                              f"got {coordinators or 'none'}")
+        self.plan = {p.key: p for p in plan_graph(tuple(nodes), overrides, robots=robots, observers=observers)}
         if not 0 <= realtime_priority <= 99:
             raise LaunchError(f"realtime_priority must be 0 (off) or a SCHED_FIFO priority 1..99, "
                               f"got {realtime_priority!r}")
         self.realtime_priority = int(realtime_priority)
         self.domain_id = domain_id
         self.log_dir = Path(log_dir)
-        self.overrides = {name: dict(values) for name, values in (overrides or {}).items()}
-        self.nodes = tuple(nodes)
-        self.overrides.setdefault(coordinators[0], {}).setdefault(
-            "participants", [n for n in self.nodes if n != coordinators[0]] + list(observers))
+        self.nodes = tuple(self.plan)
         self.stop_timeout = stop_timeout
         self.processes: dict[str, NodeProcess] = {}
         self._started = 0.0
@@ -191,19 +266,23 @@ class Graph:
             raise LaunchError(f"{path} is missing: run `make setup` to build the colcon install")
         return path
 
-    def command(self, name: str) -> list[str]:
-        command = [str(self.executable(name)), "--ros-args", "--params-file", str(self.params_file)]
-        if self.realtime_priority and name in REALTIME_NODES:
+    def command(self, key: str) -> list[str]:
+        """The command line of process ``key`` (a node, or ``robotk/<node>`` in a fleet)."""
+        planned = self.plan[key]
+        command = [str(self.executable(planned.executable)), "--ros-args", "--params-file", str(self.params_file)]
+        if planned.namespace:
+            command += ["-r", f"__ns:=/{planned.namespace}"]
+        if self.realtime_priority and planned.executable in REALTIME_NODES:
             command = ["chrt", "--fifo", str(self.realtime_priority)] + command
-        for key, value in self.overrides.get(name, {}).items():
-            command += ["-p", f"{key}:={format_parameter(value)}"]
+        for name, value in planned.parameters.items():
+            command += ["-p", f"{name}:={format_parameter(value)}"]
         return command
 
     def start(self, delays: Mapping[str, float] | None = None) -> None:
         """Start every node; with ``delays``, node ``n`` starts ``delays[n]`` wall seconds after
         the first (in the order of the delays; missing nodes at 0). The readiness handshake makes
         the run independent of the order (tests/test_graph_startup.py)."""
-        if self.realtime_priority and set(REALTIME_NODES) & set(self.nodes):
+        if self.realtime_priority and set(REALTIME_NODES) & {p.executable for p in self.plan.values()}:
             check_realtime(self.realtime_priority)
         delays = dict(delays or {})
         unknown = sorted(set(delays) - set(self.nodes))
@@ -216,7 +295,7 @@ class Graph:
         for name in sorted(commands, key=lambda n: delays.get(n, 0.0)):
             command = commands[name]
             time.sleep(max(self._started + delays.get(name, 0.0) - time.monotonic(), 0.0))
-            log_path = self.log_dir / f"{name}.log"
+            log_path = self.log_dir / f"{name.replace('/', '.')}.log"
             with open(log_path, "wb") as log:
                 process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
                                            stdin=subprocess.DEVNULL, start_new_session=True,

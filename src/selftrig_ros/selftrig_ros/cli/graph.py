@@ -8,6 +8,7 @@ from pathlib import Path
 
 from selftrig_ros.cli.options import (DOMAIN_ID, POSITIVE_SECONDS, REAL_TIME_FACTOR, SECONDS, Bounded,
                                       add_problem_arguments, problem_overrides)
+from selftrig_ros.launcher import MAX_ROBOTS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -15,6 +16,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--duration", type=SECONDS, default=12.0, metavar="S", help="sim seconds to run (default 12)")
     parser.add_argument("--rate", type=REAL_TIME_FACTOR, default=None, metavar="R",
                         help="real-time factor: sim seconds per wall second (default: the parameter file's)")
+    parser.add_argument("--robots", type=Bounded(int, low=1, high=MAX_ROBOTS), default=1, metavar="N",
+                        help="fleet size: one plant_sim simulating robot1 ... robotN on one /clock, and a reference "
+                             "generator, filter and controller per robot in /robotk (default 1: one robot, "
+                             "no namespace)")
+    parser.add_argument("--executor", default=None, choices=("single", "events"),
+                        help="executor of every graph node: single (SingleThreadedExecutor) or events "
+                             "(rclpy's experimental EventsExecutor, less CPU) (default: the parameter file's)")
     parser.add_argument("--policy", default=None, choices=("adp", "tau_max", "periodic", "event"),
                         help="triggering policy (default: the parameter file's)")
     parser.add_argument("--fallback", default=None, choices=("none", "tau_max"),
@@ -64,13 +72,14 @@ def run(args: argparse.Namespace) -> int:
     if args.record is not None and args.record.exists():
         raise ValueError(f"--record {args.record} already exists")
     overrides = run_overrides(duration=args.duration, real_time_factor=args.rate, policy=args.policy,
-                              fallback=args.fallback, record=None if args.record is None else args.record.resolve())
+                              fallback=args.fallback, record=None if args.record is None else args.record.resolve(),
+                              executor=args.executor)
     for node, values in problem_parameters(args, args.log_dir).items():
         overrides.setdefault(node, {}).update(values)
     nodes = GRAPH_NODES if args.record is None else ("recorder",) + GRAPH_NODES
     timeout = args.timeout if args.timeout is not None else 60.0 + 3.0 * args.duration / (args.rate or 1.0)
     result = run_graph(domain_id=args.domain_id, log_dir=args.log_dir, timeout=timeout, params_file=args.params,
-                       overrides=overrides, nodes=nodes, realtime_priority=args.realtime_priority)
+                       overrides=overrides, nodes=nodes, robots=args.robots, realtime_priority=args.realtime_priority)
     for name, code in result.returncodes.items():
         print(f"{name}: exit {code}")
     for problem in result.problems:
