@@ -165,8 +165,25 @@ def test_invalid_parameters_are_rejected_at_runtime_and_valid_ones_applied(ctx):
         assert result.successful
         assert plant.config.drop_probability == 0.25
         assert plant.diagnostics.counters["parameter_changes_applied"] == 1
+        assert all(robot.sensor._drop_probability == 0.25 for robot in plant.robots)
     finally:
         plant.destroy_node()
+
+
+def test_the_particle_count_changes_at_runtime_within_its_range(ctx):
+    from selftrig_ros.nodes.particle_filter import ParticleFilterNode
+
+    pf = ParticleFilterNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
+                                                              Parameter("n_particles", value=200)])
+    try:
+        result = pf.set_parameters([Parameter("n_particles", value=1)])[0]
+        assert not result.successful and "n_particles" in result.reason
+        assert pf._filter.settings.n_particles == 200
+        result = pf.set_parameters([Parameter("n_particles", value=500)])[0]
+        assert result.successful and pf._filter.settings.n_particles == 500
+        assert pf.diagnostics.counters["parameter_changes_applied"] == 1
+    finally:
+        pf.destroy_node()
 
 
 # ------------------------------------------------------------------ plant_sim

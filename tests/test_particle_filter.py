@@ -161,6 +161,31 @@ def test_measurement_far_from_the_cloud_reinitialises_around_it():
     assert not pf.estimate().reinitialised
 
 
+def test_resize_keeps_the_distribution_with_equal_weights_and_validates_the_count():
+    pf = make_filter(11)
+    pf.initialise([0.2, -0.1, 0.3])
+    pf.predict([1.0, 1.0], [1.0, 1.0], 0.4)
+    pf.update([0.3, -0.05, 0.35])
+    before = pf.estimate()
+    pf.resize(4000)
+    assert pf.particles.shape == (4000, 3) and pf.settings.n_particles == 4000
+    np.testing.assert_allclose(pf.weights, 1 / 4000)
+    after = pf.estimate()
+    np.testing.assert_allclose(after.mean, before.mean, atol=0.01)
+    np.testing.assert_allclose(np.diag(after.covariance), np.diag(before.covariance), rtol=0.15)
+    pf.resize(50)
+    assert pf.particles.shape == (50, 3)
+    pf.predict([1.0, 1.0], [1.0, 1.0], 0.1)  # the filter runs on at the new size
+    assert pf.particles.shape == (50, 3)
+    with pytest.raises(ConfigError, match="n_particles"):
+        pf.resize(1)
+    assert pf.particles.shape == (50, 3), "a refused resize changes nothing"
+    fresh = make_filter(12)
+    fresh.resize(10)
+    fresh.initialise([0.0, 0.0, 0.0])
+    assert fresh.particles.shape == (10, 3)
+
+
 def test_soft_edge_keeps_weights_when_the_measurement_is_just_outside_the_cloud():
     pf = make_filter(6)
     pf.initialise([0.0, 0.0, 0.0])

@@ -35,6 +35,7 @@ Choices (each documented where it is made)
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -394,6 +395,28 @@ class ParticleFilter:
             resampled = resampled + self._rng.normal(size=(self._n, STATE_DIM)) * sigma
             resampled[:, 2] = wrap_angle(resampled[:, 2])
         self._particles = resampled
+        self._log_weights = np.full(self._n, -math.log(self._n))
+
+    def resize(self, n_particles: int) -> None:
+        """Change the number of particles to ``n_particles`` (>= 2), keeping the distribution.
+
+        An initialised cloud is resampled systematically to the new size (one uniform draw:
+        positions (u + k) / n_particles over the current weights), without roughening, to equal
+        weights; an uninitialised filter only takes the new size. A prepared prediction is dropped.
+
+        Raises
+        ------
+        ConfigError
+            When ``n_particles`` is not an integer >= 2.
+        """
+        settings = dataclasses.replace(self._settings, n_particles=n_particles)  # validates it
+        n = settings.n_particles
+        self._discard_prepared()
+        if self._particles is not None:
+            positions = (self._rng.uniform() + np.arange(n)) / n
+            self._particles = self._particles[_indices_at(np.exp(self._log_weights), positions)]
+        self._settings, self._n = settings, n
+        self._roughening_scale = settings.roughening * self._n ** (-1.0 / STATE_DIM)
         self._log_weights = np.full(self._n, -math.log(self._n))
 
     # ---------------------------------------------------------------- internals

@@ -67,7 +67,8 @@ class FilterParams:
     problem: str = param("paper", "the control problem: preset name (paper, tradeoff) or problem YAML file")
     problem_set: str = param("", "overrides of the problem, KEY=VALUE separated by ';' "
                                  "(e.g. 'noise.nu_half_width=[0.1, 0.1, 0.1]')")
-    n_particles: int = param(1000, "number of particles", low=2, high=1_000_000)
+    n_particles: int = param(1000, "number of particles; a runtime change resamples the cloud to the new size "
+                             "(before the next transmission's prediction)", low=2, high=1_000_000, read_only=False)
     resample_threshold: float = param(0.5, "resample when ESS < this * n_particles", low=1e-6, high=1.0)
     resampler: str = param("systematic", "resampling scheme", choices=("systematic", "stratified"))
     soft_edge: float = param(0.02, "width of the likelihood shoulders outside the nu box [m, rad]", low=1e-9, high=10.0)
@@ -125,6 +126,13 @@ class ParticleFilterNode(ConfiguredNode):
             config.settings()
         except ValueError as exc:
             raise ParameterError(f"invalid filter parameters: {exc}") from exc
+
+    def apply_parameters(self, config: FilterParams) -> None:
+        if config.n_particles != self._filter.settings.n_particles:
+            self._filter.resize(config.n_particles)
+            self._prepared_for = -1  # the prepared prediction was of the old cloud
+            self._prepare_next()
+            self.get_logger().info(f"particle count changed to {config.n_particles}")
 
     def _reset(self, _topic: str) -> None:
         self._pending: dict[int, np.ndarray | None] = {}  # stamp -> y_hat, None for a lost transmission
