@@ -67,8 +67,10 @@ that follow it (every ``fallback_interval``, usually shorter than the timeout) d
 
 End of run
 ----------
-At ``duration`` the plant publishes a final /clock and robot/pose, waits (bounded) until they are
-acknowledged and ends with exit code 0; the launcher then stops the other nodes.
+At ``duration`` the plant publishes a final /clock and, in lockstep, holds until every robot's
+reference sample of that instant arrived (bounded by ``lockstep_timeout``), then publishes the
+final robot/pose, waits (bounded) until they are acknowledged and ends with exit code 0; the
+launcher then stops the other nodes.
 """
 
 from __future__ import annotations
@@ -204,7 +206,8 @@ class SimulatedRobot:
         self._answer_schedule = False
         self.watchdog_ns: int | None = None
         self.watchdog_stopped = False
-        #: The lockstep wait at the current instant: None, "reference" or "answer".
+        #: The lockstep wait at the current instant: None, "reference", "answer" or, at the end of
+        #: the run, "final_reference".
         self.wait: str | None = None
         self.wait_started = 0.0
         self.wait_deadline = 0.0
@@ -319,8 +322,12 @@ class SimulatedRobot:
 
     def resolve_wait(self, now: float) -> None:
         """Leave the lockstep wait when its condition holds or it timed out."""
-        if self.wait == "reference" and (self.reference_fresh() or self._timed_out(now, "reference")):
-            self.transmit()
+        if self.wait in ("reference", "final_reference") and (self.reference_fresh()
+                                                               or self._timed_out(now, "reference")):
+            if self.wait == "reference":
+                self.transmit()
+            else:
+                self.wait = None
         if self.wait == "answer":
             if self._answer_cmd and self._answer_schedule:
                 self.plant.diagnostics.latency(self.key("lockstep_answer_wall"), now - self.wait_started)
@@ -434,6 +441,7 @@ class PlantSim(ConfiguredNode):
         self.t_ns = 0
         self._clock_published_ns = -1
         self.phase = "startup"
+        self._end_held = False
         self._startup_deadline = time.monotonic() + cfg.startup_timeout
         self._last_wall = time.monotonic()
         self.finished = False
@@ -578,6 +586,8 @@ class PlantSim(ConfiguredNode):
                 robot.integrate(dt)
             self.t_ns = event
         if self.t_ns >= end_ns:
+            if self._hold_for_final_references():
+                return
             self._finish()
         for robot in self.robots:  # before the grid messages of the same instant (latency path)
             if self.t_ns >= robot.next_tx_ns:
@@ -590,6 +600,21 @@ class PlantSim(ConfiguredNode):
         for robot in self.robots:
             robot.check_watchdog()
         self._hold_if_waiting()
+
+    def _hold_for_final_references(self) -> bool:
+        """Lockstep, once at ``duration``: hold until every robot's reference sample of that
+        instant arrived (the generator's sim-time timer needs the final /clock first); without the
+        hold the plant could end the run before the generator sent it, and the bag would miss the
+        grid's last reference sample. True while holding."""
+        if not self.config.lockstep or self._end_held:
+            return False
+        self._end_held = True
+        self.publish_clock()
+        for robot in self.robots:
+            if not robot.reference_fresh():
+                robot.start_wait("final_reference")
+        self._hold_if_waiting()
+        return self.phase == "holding"
 
     def _finish(self) -> None:
         self.publish_clock()

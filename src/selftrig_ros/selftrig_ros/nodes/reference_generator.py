@@ -2,8 +2,9 @@
 
 Publishes ``reference/pose`` (PoseStamped, frame ``odom``: R2's exact pose) and
 ``reference/twist`` (TwistStamped, frame ``reference_link``: the true, disturbed w_p, linear.x =
-v_r, angular.z = w_r) with the same stamp, at ``rate`` Hz of sim time (use_sim_time). The stamp
-is the grid instant k / ``rate`` and the pose is exact at that stamp. The t = 0 sample is
+v_r, angular.z = w_r) with the same stamp, at ``rate`` Hz of sim time: on every /clock message,
+every grid sample up to that instant that is not out yet. The stamp is the grid instant
+k / ``rate`` and the pose is exact at that stamp. The t = 0 sample is
 published when the plant says ``go`` in the readiness handshake (nodes.readiness), i.e. when
 every reader of the reference has matched; the plant holds the clock at 0 until it has it.
 """
@@ -14,15 +15,16 @@ from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped
+from rosgraph_msgs.msg import Clock as ClockMsg
 
 from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory
-from selftrig_ros.nodes.messages import (GRID_STREAM_DEPTH, NS_PER_S, REFERENCE_FRAME, WORLD_FRAME, to_stamp, topic_qos,
-                                         yaw_to_quaternion)
+from selftrig_ros.nodes.messages import (GRID_STREAM_DEPTH, NS_PER_S, REFERENCE_FRAME, WORLD_FRAME, stamp_ns, to_stamp,
+                                         topic_qos, yaw_to_quaternion)
 from selftrig_ros.nodes.parameters import ConfiguredNode, ParameterError, param
 from selftrig_ros.nodes.readiness import GO, RUNNING, Readiness
 from selftrig_ros.nodes.runtime import run_node
 from selftrig_ros.nodes.visualisation import TrailPublisher
-from selftrig_ros.topics import REFERENCE_ODOM, REFERENCE_PATH, REFERENCE_POSE, REFERENCE_TWIST
+from selftrig_ros.topics import CLOCK, REFERENCE_ODOM, REFERENCE_PATH, REFERENCE_POSE, REFERENCE_TWIST
 
 _CASE = ReferenceSchedule.case_study()
 
@@ -73,7 +75,11 @@ class ReferenceGenerator(ConfiguredNode):
                                                 topic_qos(REFERENCE_TWIST, GRID_STREAM_DEPTH))
         self._period_ns = round(NS_PER_S / self.config.rate)
         self._next_sample = 1  # index k of the next grid sample k * period to publish (0 is the initial one)
-        self._timer = self.create_timer(1.0 / self.config.rate, self._publish_now)
+        # Driven by the /clock messages themselves, not by a sim-time timer: the plant holds sim
+        # time at an instant (lockstep, the end of the run) until it has the sample of that
+        # instant, and a timer due exactly then does not fire under every executor (rclpy's
+        # EventsExecutor waited for the clock to pass the deadline: the plant's wait timed out).
+        self.create_subscription(ClockMsg, CLOCK, self._on_clock, topic_qos(CLOCK, GRID_STREAM_DEPTH))
         self._trail = TrailPublisher(self, REFERENCE_ODOM, REFERENCE_PATH, REFERENCE_FRAME, self.config.odometry_every)
         self._readiness = Readiness(self, diagnostics=self.diagnostics, on_go=lambda: self.publish_sample(0))
 
@@ -83,8 +89,11 @@ class ReferenceGenerator(ConfiguredNode):
         except ValueError as exc:
             raise ParameterError(f"invalid reference schedule: {exc}") from exc
 
-    def _publish_now(self) -> None:
-        """Publish every sample of the sim-time grid k * period up to now, each stamped with its instant.
+    def _on_clock(self, msg: ClockMsg) -> None:
+        self._publish_until(stamp_ns(msg.clock))
+
+    def _publish_until(self, now: int) -> None:
+        """Publish every sample of the sim-time grid k * period up to ``now`` [ns], each stamped with its instant.
 
         Stamped with the grid instant, not with the clock at the callback: a callback that runs
         late (the /clock moved on meanwhile) used to stamp the sample later, and the plant, which
@@ -93,7 +102,6 @@ class ReferenceGenerator(ConfiguredNode):
         reference, hence tau_max and the whole run, depended on scheduling (test_graph saw 1 run
         in 5 diverge). A callback that missed ticks publishes them all, in order.
         """
-        now = self.get_clock().now().nanoseconds
         # Nothing before "go": a clock that already runs (a simulator's) must not send samples
         # to readers that have not matched yet; the samples owed since 0 follow "go" in order.
         if now <= 0 or self._readiness.coordinator_state not in (GO, RUNNING):
