@@ -15,7 +15,7 @@
 
 /**/plant_sim:
   ros__parameters:
-    executor: single              # single (SingleThreadedExecutor) | events (rclpy's experimental EventsExecutor: less CPU)
+    executor: events               # events (rclpy's EventsExecutor, half the CPU) | single (SingleThreadedExecutor)
     duration: 12.0                 # sim seconds; then the plant ends the run (exit 0)
     real_time_factor: 1.0          # sim seconds per wall second
     max_step: 0.05                 # largest wall interval credited to one tick [s]
@@ -44,7 +44,7 @@
 
 /**/reference_generator:
   ros__parameters:
-    executor: single
+    executor: events
     use_sim_time: true
     rate: 50.0                     # [Hz sim]
     schedule_starts: [0.0, 1.83, 8.8]
@@ -59,7 +59,7 @@
 
 /**/particle_filter:
   ros__parameters:
-    executor: single
+    executor: events
     use_sim_time: true
     problem: paper                 # preset (paper | tradeoff) or problem YAML path
     problem_set: ""                # e.g. "noise.nu_half_width=[0.1, 0.1, 0.1]"
@@ -78,7 +78,7 @@
 
 /**/trigger_controller:
   ros__parameters:
-    executor: single
+    executor: events
     use_sim_time: true
     problem: paper                 # preset (paper | tradeoff) or problem YAML path; tau_max is part of it
     problem_set: ""                # e.g. "tau_max=constant:0.3; cost.sampling_cost=5"
@@ -94,7 +94,7 @@
 
 /**/robot_bridge:                 # in place of plant_sim, for a robot that publishes nav_msgs/Odometry
   ros__parameters:
-    executor: single
+    executor: events
     use_sim_time: true             # the simulator's /clock; false on a real robot (wall clock)
     odom_topic: "odom"
     robot_cmd_topic: "diff_drive_controller/cmd_vel"

@@ -124,10 +124,10 @@ class ConfiguredNode(Node):
                                  "and runs on the wall clock; set use_sim_time false")
         self._params_cls = params
         # Not in the node's dataclass: how the node spins is not part of what it computes.
-        self.declare_parameter("executor", "single", ParameterDescriptor(
+        self.declare_parameter("executor", "events", ParameterDescriptor(
             type=Parameter.Type.STRING.value, read_only=True,
-            description="executor the node spins on: single (rclpy's SingleThreadedExecutor) or events "
-                        "(rclpy.experimental.EventsExecutor: less CPU per message; experimental)"))
+            description="executor the node spins on: events (rclpy.experimental.EventsExecutor: about half "
+                        "the CPU per message) or single (rclpy's SingleThreadedExecutor); nodes.runtime"))
         if self.get_parameter("executor").value not in EXECUTORS:
             raise ParameterError(f"parameter executor={self.get_parameter('executor').value!r} is not one of "
                                  f"{', '.join(EXECUTORS)}")

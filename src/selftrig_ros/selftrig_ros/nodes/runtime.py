@@ -127,20 +127,20 @@ def init_without_signal_handlers(args: list[str] | None, *, interrupt_startup: b
 EXECUTORS = ("single", "events")
 
 
-def make_executor(kind: str = "single", context=None):
-    """The executor of a node: ``single`` (rclpy's SingleThreadedExecutor) or ``events``
-    (rclpy.experimental.EventsExecutor).
+def make_executor(kind: str = "events", context=None):
+    """The executor of a node: ``events`` (rclpy.experimental.EventsExecutor, the parameter
+    file's choice) or ``single`` (rclpy's SingleThreadedExecutor).
 
     The EventsExecutor waits in C++ and dispatches each event directly, where the
-    SingleThreadedExecutor rebuilds a wait set in Python on every wake-up: with the /clock and
-    50 Hz streams that every node receives, one robot's graph takes about half the CPU with it
-    (benchmarks/bench_fleet.py measures both side by side). It is rclpy's *experimental*
-    executor and not the default: with it, the robot_bridge test (an in-test robot owning /clock)
-    did not complete its start-up handshake (the filter and the controller never received the
-    test process's readiness declarations), which the SingleThreadedExecutor passes; the cause is
-    not found yet. Both log an exception raised in a callback (events) or raise it from spin
-    (single); callbacks are wrapped with :func:`relay_errors` and :func:`spin_once` raises the
-    error from the spin loop under either.
+    SingleThreadedExecutor rebuilds a wait set in Python on every wake-up, at a cost that grows
+    with the node's entities: with the /clock and 50 Hz streams that every node receives, one
+    robot's graph took 0.44 core at real time with ``single`` and 0.22 with ``events`` (steady
+    state, measured side by side; benchmarks/bench_fleet.py for fleets). It is experimental in
+    Jazzy, and two things had to change for it: a sim-time timer due exactly at an instant where
+    the plant holds the clock did not fire (the reference generator is now driven by the /clock
+    messages, not by a timer), and an exception raised in a callback is logged and swallowed (so
+    callbacks are wrapped with :func:`relay_errors` and :func:`spin_once` raises the error from
+    the spin loop, under either executor).
     """
     if kind == "events":
         return EventsExecutor(context=context)
