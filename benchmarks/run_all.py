@@ -42,6 +42,8 @@ BENCHMARKS = {
     "graph": ("bench_graph", [], ["--rates", "20", "--duration", "3", "--latency-duration", "6",
                                   "--latency-rates", "20", "--realtime-priority", "0"]),
     "transport": ("bench_transport", ["--round-trips", "500"], ["--round-trips", "30"]),
+    "fleet": ("bench_fleet", [], ["--robots", "2", "--executors", "events", "--duration", "11",
+                                  "--compare-policy", "none"]),
     "recorder": ("bench_recorder", ["--duration", "60", "--rates", "2000", "--domain-id", "90"],
                  ["--duration", "1", "--rates", "2000", "--domain-id", "90"]),
 }
@@ -168,6 +170,17 @@ def summary_rows(results: dict) -> list[tuple[str, str, str, str]]:
     if r and "error" not in r:
         rows.append((f"rclpy round trip between two processes (the floor: 2 hops), p50 / p99 ({r['round_trips']} trips)",
                      f"{_fmt(r['round_trip_p50_ms'])} / {_fmt(r['round_trip_p99_ms'])} ms", "", ""))
+    r = results.get("fleet")
+    if r and "error" not in r:
+        for row in r["rows"]:
+            by_node = ", ".join(f"{k} {v:.2f}" for k, v in row["cores_by_node"].items())
+            rows.append((f"Fleet of {row['robots']} at real time, lockstep, {row['policy']}, {row['executor']} executor",
+                         f"{row['sim_per_wall']:.3f} sim s per wall s, {row['lockstep_timeouts']} lockstep timeouts, "
+                         f"{row['cores']:.2f} cores ({by_node}), {row['tx_per_s']:.1f} transmissions/s",
+                         f">= {r['keep_ratio']:g} sim/wall, 0 timeouts", _met(row["keeps_schedule"])))
+        rows.append(("Fleet: largest keeping schedule at real time (per executor)",
+                     ", ".join(f"{k}: {v}" for k, v in r["largest_fleet_keeping_schedule"].items()),
+                     f">= {r['target_robots']} robots", _met(r["meets_target"])))
     r = results.get("recorder")
     if r and "error" not in r:
         for run in r["runs"]:

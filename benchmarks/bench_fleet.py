@@ -1,0 +1,146 @@
+"""Fleet capacity: how many robots keep schedule at real time on this machine, and where the CPU goes.
+
+For each fleet size N and executor (nodes.runtime.EXECUTORS), one lockstep run of the graph at
+real-time factor 1 (``selftrig graph --robots N``: one plant_sim, a reference generator, filter
+and controller per robot), no recorder. Measured side by side in one invocation:
+
+* ``sim_per_wall``: sim seconds per wall second from the plant's "graph ready" to its end of
+  run (its log's wall stamps). Lockstep holds sim time at every transmission until the answer
+  came, so a graph that cannot keep up runs slower than real time instead of losing samples.
+* ``lockstep_timeouts``: lockstep waits that expired (the plant's log); any is a missed answer.
+* ``cores``: CPU seconds of every process of the run per wall second over the steady window
+  (from ``STEADY_SKIP`` s after the start of sim time to ``STEADY_SKIP`` s before its end), and
+  the share of each kind of node.
+* ``tx_per_s``: transmissions of the whole fleet per sim second on the shared network (the
+  plant's count), for each policy of ``--policies`` (the parameter file's period for periodic).
+
+A fleet size *keeps schedule* when sim_per_wall >= 0.97 and no lockstep wait expired.
+
+    .venv/bin/python benchmarks/bench_fleet.py --robots 1 2 4 8 --executors single events
+
+The last row runs the largest fleet with ``--compare-policy`` (periodic, the parameter file's
+period), for the network load (transmissions per second of the whole fleet) against adp's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+import time
+from pathlib import Path
+
+from selftrig_ros.launcher import GRAPH_NODES, Graph, run_overrides
+
+DOMAIN_ID = 152
+STEADY_SKIP = 5.0
+KEEP_RATIO = 0.97
+TARGET_ROBOTS = 8
+_LOG_STAMP = re.compile(r"^\[\w+\] \[(\d+\.\d+)\] \[plant_sim\]: (.*)$")
+_TRANSMISSIONS = re.compile(r"reached after (\d+) transmissions")
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _plant_events(log: Path) -> dict[str, float]:
+    events: dict[str, float] = {}
+    timeouts = 0
+    for line in log.read_text(errors="replace").splitlines():
+        match = _LOG_STAMP.match(line)
+        if not match:
+            continue
+        stamp, text = float(match.group(1)), match.group(2)
+        if text.startswith("graph ready"):
+            events["ready"] = stamp
+        elif text.startswith("duration"):
+            events["end"] = stamp
+            events["transmissions"] = int(_TRANSMISSIONS.search(text).group(1))
+        elif "timed out" in text:
+            timeouts += 1
+    events["timeouts"] = timeouts
+    return events
+
+
+def run_one(robots: int, executor: str, policy: str, duration: float, log_root: Path, domain_id: int) -> dict:
+    log_dir = log_root / f"{executor}_{policy}_{robots}"
+    overrides = run_overrides(duration=duration, real_time_factor=1.0, policy=policy, executor=executor)
+    graph = Graph(domain_id=domain_id, log_dir=log_dir, overrides=overrides, nodes=GRAPH_NODES, robots=robots)
+    plant_log = log_dir / "plant_sim.log"
+    samples: list[tuple[float, dict[str, float]]] = []
+    try:
+        graph.start()
+        deadline = time.monotonic() + 120.0 + 3.0 * duration
+        while not (plant_log.exists() and "ready" in _plant_events(plant_log)):
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{robots} robots ({executor}): the graph did not start")
+            time.sleep(0.1)
+        for when in (STEADY_SKIP, duration - STEADY_SKIP):
+            time.sleep(max(when - (time.time() - _plant_events(plant_log)["ready"]), 0.0))
+            samples.append((time.monotonic(), {key: _cpu_seconds(p.process.pid) for key, p in graph.processes.items()}))
+        result = graph.wait(timeout=60.0 + 3.0 * duration)
+    finally:
+        graph.stop()
+    events = _plant_events(plant_log)
+    (t0, first), (t1, last) = samples
+    per_kind: dict[str, float] = {}
+    for key in first:
+        if first[key] is not None and last[key] is not None:
+            kind = key.split("/")[-1]
+            per_kind[kind] = per_kind.get(kind, 0.0) + (last[key] - first[key]) / (t1 - t0)
+    sim_per_wall = duration / (events["end"] - events["ready"]) if "end" in events else 0.0
+    keeps = result.ok and sim_per_wall >= KEEP_RATIO and events["timeouts"] == 0
+    return {"robots": robots, "executor": executor, "policy": policy, "ok": result.ok,
+            "sim_per_wall": round(sim_per_wall, 3),
+            "tx_per_s": round(events.get("transmissions", 0) / duration, 3),
+            "lockstep_timeouts": events["timeouts"], "cores": round(sum(per_kind.values()), 3),
+            "cores_per_robot": round(sum(per_kind.values()) / robots, 3),
+            "cores_by_node": {k: round(v, 3) for k, v in sorted(per_kind.items())}, "keeps_schedule": keeps,
+            "problems": result.problems}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--robots", type=int, nargs="+", default=[1, 2, 4, 8])
+    parser.add_argument("--executors", nargs="+", default=["single", "events"], choices=("single", "events"))
+    parser.add_argument("--compare-policy", default="periodic", choices=("tau_max", "periodic", "event", "none"),
+                        help="also run the largest fleet with this policy (last executor): the network load "
+                             "against adp's")
+    parser.add_argument("--duration", type=float, default=30.0, help="sim seconds per run (> 2 x STEADY_SKIP)")
+    parser.add_argument("--log-dir", type=Path, default=Path("build/bench_fleet"))
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results_fleet.json"))
+    args = parser.parse_args(argv)
+    if args.duration <= 2 * STEADY_SKIP:
+        parser.error(f"--duration must exceed {2 * STEADY_SKIP:g} s")
+    rows = []
+    for robots in args.robots:
+        for executor in args.executors:  # side by side: every executor at each size before the next
+            rows.append(run_one(robots, executor, "adp", args.duration, args.log_dir, DOMAIN_ID))
+            print(json.dumps(rows[-1]), flush=True)
+    if args.compare_policy != "none":
+        rows.append(run_one(max(args.robots), args.executors[-1], args.compare_policy, args.duration, args.log_dir,
+                            DOMAIN_ID))
+        print(json.dumps(rows[-1]), flush=True)
+    largest = {}
+    for executor in args.executors:
+        kept = [r["robots"] for r in rows if r["executor"] == executor and r["policy"] == "adp" and r["keeps_schedule"]]
+        largest[executor] = max(kept) if kept else 0
+        print(f"{executor}: largest fleet keeping schedule at real time: {largest[executor]}")
+    result = {"duration": args.duration, "keep_ratio": KEEP_RATIO, "target_robots": TARGET_ROBOTS,
+              "largest_fleet_keeping_schedule": largest, "rows": rows,
+              "meets_target": max(largest.values()) >= TARGET_ROBOTS}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main()
+    sys.exit(0)
