@@ -12,7 +12,9 @@ and controller per robot), no recorder. Measured side by side in one invocation:
   (from ``STEADY_SKIP`` s after the start of sim time to ``STEADY_SKIP`` s before its end), and
   the share of each kind of node.
 * ``tx_per_s``: transmissions of the whole fleet per sim second on the shared network (the
-  plant's count), for each policy of ``--policies`` (the parameter file's period for periodic).
+  plant's count).
+* ``costs``: one recorded run of ``--cost-robots`` robots at 4x: every robot's realized cost
+  against the single-robot Monte-Carlo band, and its streams' completeness.
 
 A fleet size *keeps schedule* when sim_per_wall >= 0.97 and no lockstep wait expired.
 
@@ -106,6 +108,40 @@ def run_one(robots: int, executor: str, policy: str, duration: float, log_root: 
             "problems": result.problems}
 
 
+def fleet_costs(robots: int, duration: float, rate: float, episodes: int, log_root: Path, domain_id: int) -> dict:
+    """One recorded lockstep run of ``robots`` at ``rate``: each robot's realized discounted cost
+    against the single-robot Monte-Carlo band of the core simulator (mean +- 2 std over
+    ``episodes`` episodes of the same horizon; bench_long_run's computation)."""
+    from bench_long_run import monte_carlo_band, window_cost
+
+    from selftrig_ros.launcher import robot_names
+    from selftrig_ros.streams import check_streams
+
+    log_dir = log_root / f"costs_{robots}"
+    bag = log_dir / "bag"
+    if bag.exists():
+        import shutil
+
+        shutil.rmtree(bag)
+    overrides = run_overrides(duration=duration, real_time_factor=rate, policy="adp", record=str(bag))
+    graph = Graph(domain_id=domain_id, log_dir=log_dir, overrides=overrides, nodes=("recorder",) + GRAPH_NODES,
+                  robots=robots)
+    try:
+        graph.start()
+        result = graph.wait(timeout=120.0 + 3.0 * duration / rate)
+    finally:
+        graph.stop()
+    band = monte_carlo_band("adp", duration, episodes, log_dir)
+    per_robot = {}
+    for name in robot_names(robots):
+        namespace = f"/{name}"
+        cost = window_cost(bag, duration, namespace)["discounted_cost"]
+        per_robot[name] = {"discounted_cost": round(cost, 3), "in_band": band["low"] <= cost <= band["high"],
+                           "streams_complete": check_streams(bag, duration=duration, namespace=namespace).complete}
+    return {"robots": robots, "duration": duration, "real_time_factor": rate, "ok": result.ok, "band": band,
+            "per_robot": per_robot}
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--robots", type=int, nargs="+", default=[1, 2, 4, 8])
@@ -114,6 +150,9 @@ def main(argv: list[str] | None = None) -> dict:
                         help="also run the largest fleet with this policy (last executor): the network load "
                              "against adp's")
     parser.add_argument("--duration", type=float, default=30.0, help="sim seconds per run (> 2 x STEADY_SKIP)")
+    parser.add_argument("--cost-robots", type=int, default=4, help="fleet size of the recorded cost run (0: none)")
+    parser.add_argument("--cost-duration", type=float, default=12.0, help="sim seconds of the cost run")
+    parser.add_argument("--cost-episodes", type=int, default=100, help="Monte-Carlo episodes of the cost band")
     parser.add_argument("--log-dir", type=Path, default=Path("build/bench_fleet"))
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results_fleet.json"))
     args = parser.parse_args(argv)
@@ -128,13 +167,17 @@ def main(argv: list[str] | None = None) -> dict:
         rows.append(run_one(max(args.robots), args.executors[-1], args.compare_policy, args.duration, args.log_dir,
                             DOMAIN_ID))
         print(json.dumps(rows[-1]), flush=True)
+    costs = None
+    if args.cost_robots:
+        costs = fleet_costs(args.cost_robots, args.cost_duration, 4.0, args.cost_episodes, args.log_dir, DOMAIN_ID)
+        print(json.dumps(costs), flush=True)
     largest = {}
     for executor in args.executors:
         kept = [r["robots"] for r in rows if r["executor"] == executor and r["policy"] == "adp" and r["keeps_schedule"]]
         largest[executor] = max(kept) if kept else 0
         print(f"{executor}: largest fleet keeping schedule at real time: {largest[executor]}")
     result = {"duration": args.duration, "keep_ratio": KEEP_RATIO, "target_robots": TARGET_ROBOTS,
-              "largest_fleet_keeping_schedule": largest, "rows": rows,
+              "largest_fleet_keeping_schedule": largest, "rows": rows, "costs": costs,
               "meets_target": max(largest.values()) >= TARGET_ROBOTS}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")

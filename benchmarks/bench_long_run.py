@@ -94,13 +94,14 @@ def delivery_counts(bag: Path) -> dict:
             for topic, count in sorted(published.items())}
 
 
-def window_cost(bag: Path, window: float) -> dict:
-    """Realized discounted cost of the bag's first ``window`` sim seconds (selftrig report's computation)."""
+def window_cost(bag: Path, window: float, namespace: str | None = None) -> dict:
+    """Realized discounted cost of the bag's first ``window`` sim seconds (selftrig report's computation),
+    of the robot in ``namespace`` for a fleet bag."""
     from selftrig_ros.bag_series import read_series, tracking_errors
     from selftrig_ros.core.problem import load_problem
     from selftrig_ros.core.realized_cost import hold_last, realized_cost
 
-    series = read_series(bag)
+    series = read_series(bag, namespace)
     times, errors = tracking_errors(series)
     keep = times <= window
     times, errors = times[keep], errors[keep]

@@ -43,7 +43,7 @@ BENCHMARKS = {
                                   "--latency-rates", "20", "--realtime-priority", "0"]),
     "transport": ("bench_transport", ["--round-trips", "500"], ["--round-trips", "30"]),
     "fleet": ("bench_fleet", [], ["--robots", "2", "--executors", "events", "--duration", "11",
-                                  "--compare-policy", "none"]),
+                                  "--compare-policy", "none", "--cost-robots", "0"]),
     "recorder": ("bench_recorder", ["--duration", "60", "--rates", "2000", "--domain-id", "90"],
                  ["--duration", "1", "--rates", "2000", "--domain-id", "90"]),
 }
@@ -178,6 +178,13 @@ def summary_rows(results: dict) -> list[tuple[str, str, str, str]]:
                          f"{row['sim_per_wall']:.3f} sim s per wall s, {row['lockstep_timeouts']} lockstep timeouts, "
                          f"{row['cores']:.2f} cores ({by_node}), {row['tx_per_s']:.1f} transmissions/s",
                          f">= {r['keep_ratio']:g} sim/wall, 0 timeouts", _met(row["keeps_schedule"])))
+        if r.get("costs"):
+            c = r["costs"]
+            rows.append((f"Fleet of {c['robots']}, recorded at {c['real_time_factor']:g}x: cost of each robot "
+                         f"({c['duration']:g} s)", ", ".join(f"{k} {v['discounted_cost']:.1f}"
+                                                             for k, v in c["per_robot"].items()),
+                         f"in the single-robot band {c['band']['low']:.1f} - {c['band']['high']:.1f}, streams complete",
+                         _met(c["ok"] and all(v["in_band"] and v["streams_complete"] for v in c["per_robot"].values()))))
         rows.append(("Fleet: largest keeping schedule at real time (per executor)",
                      ", ".join(f"{k}: {v}" for k, v in r["largest_fleet_keeping_schedule"].items()),
                      f">= {r['target_robots']} robots", _met(r["meets_target"])))

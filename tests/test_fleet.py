@@ -15,7 +15,9 @@ import pytest
 pytest.importorskip("rclpy")
 
 from rosutil import executable  # noqa: E402
+from selftrig_ros.bag_series import read_series  # noqa: E402
 from selftrig_ros.bagio import read_bag  # noqa: E402
+from selftrig_ros.core.errors import BagFileError  # noqa: E402
 from selftrig_ros.launcher import GRAPH_NODES, run_graph, run_overrides  # noqa: E402
 from selftrig_ros.nodes.messages import stamp_ns  # noqa: E402
 from selftrig_ros.streams import check_streams  # noqa: E402
@@ -64,3 +66,7 @@ def test_a_fleet_runs_every_robot_completely_and_robot1_as_if_alone(tmp_path):
     assert per_robot[2] != per_robot[1] and per_robot[3] != per_robot[2], "the robots share one noise stream"
     topics = {m.topic for m in read_bag(fleet_bag, topics=["/clock", "/robot2/robot/pose", "/robot/pose"])}
     assert topics == {"/clock", "/robot2/robot/pose"}, "one /clock for the fleet, robot topics in namespaces"
+    # selftrig report's series, per robot of the fleet bag; without a namespace the bag is ambiguous.
+    assert read_series(fleet_bag, "/robot2").measurement_t.size == len(per_robot[2])
+    with pytest.raises(BagFileError, match="several topics"):
+        read_series(fleet_bag)

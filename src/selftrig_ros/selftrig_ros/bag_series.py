@@ -48,21 +48,31 @@ def _pose_row(pose) -> tuple[float, float, float]:
     return pose.position.x, pose.position.y, yaw
 
 
-def _find_topic(available: dict[str, str], name: str, required: bool) -> str | None:
-    """Bag topic for contract name ``name``: '/name' or a unique '/<namespace>/name'."""
+def _find_topic(available: dict[str, str], name: str, required: bool, namespace: str | None = None) -> str | None:
+    """Bag topic for contract name ``name``: '<namespace>/name' when a namespace is given, else
+    '/name' or a unique '/<namespace>/name'."""
+    if namespace is not None:
+        topic = f"/{namespace.strip('/')}/{name}" if namespace.strip("/") else f"/{name}"
+        if topic in available or not required:
+            return topic if topic in available else None
+        raise BagFileError(f"bag has no topic {topic!r} (it has: {', '.join(sorted(available)) or 'none'})")
     exact = "/" + name.lstrip("/")
     if exact in available:
         return exact
     matches = [topic for topic in available if topic.endswith(exact)]
     if len(matches) > 1:
-        raise BagFileError(f"bag holds several topics ending in {exact!r}: {matches}")
+        raise BagFileError(f"bag holds several topics ending in {exact!r}: {matches}; name the robot's namespace "
+                           "(selftrig report --namespace)")
     if not matches and required:
         raise BagFileError(f"bag has no topic {exact!r} (it has: {', '.join(sorted(available)) or 'none'})")
     return matches[0] if matches else None
 
 
-def read_series(bag: Path | str) -> BagSeries:
+def read_series(bag: Path | str, namespace: str | None = None) -> BagSeries:
     """Extract the report's time series from ``bag``.
+
+    ``namespace`` selects one robot of a fleet bag (``/robot2``); None takes the topics at the
+    root or in the bag's only namespace.
 
     Raises
     ------
@@ -72,7 +82,7 @@ def read_series(bag: Path | str) -> BagSeries:
     from selftrig_ros.bagio import bag_topics, read_bag
 
     available = bag_topics(bag)
-    names = {name: _find_topic(available, name, required=name in ("robot/pose", "reference/pose"))
+    names = {name: _find_topic(available, name, required=name in ("robot/pose", "reference/pose"), namespace=namespace)
              for name in ("robot/pose", "reference/pose", "reference/twist", "cmd_vel",
                           "selftrig/measurement", "selftrig/tau")}
     rows: dict[str, list] = {name: [] for name in names}

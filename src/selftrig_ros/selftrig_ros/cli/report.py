@@ -30,6 +30,8 @@ from selftrig_ros.core.errors import ConfigError
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("report", help="realized cost and transmission statistics of a bag")
     parser.add_argument("bag", metavar="BAG", help="bag directory (or .mcap file)")
+    parser.add_argument("--namespace", default=None, metavar="NS",
+                        help="the robot of a fleet bag to report, e.g. /robot2 (default: the bag's only robot)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the numbers as JSON")
     parser.add_argument("--plot", type=Path, metavar="PNG", help="draw the Fig.-4-style figure")
     parser.add_argument("--cost-json", type=Path, metavar="FILE",
@@ -63,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     from selftrig_ros.core.realized_cost import hold_last, realized_cost
 
     cost = load_cost(args.cost_json, problem_from_args(args).cost)
-    series = read_series(args.bag)
+    series = read_series(args.bag, args.namespace)
     times, errors = tracking_errors(series)
     inputs = hold_last(series.cmd_t, series.cmd, times, [0.0, 0.0])
     inside = (series.measurement_t >= times[0]) & (series.measurement_t <= times[-1])
