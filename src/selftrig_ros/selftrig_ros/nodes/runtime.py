@@ -242,6 +242,12 @@ def shutdown(executor, node) -> None:
     if node is not None and context.ok():
         wait_for_all_acked(list(node.publishers), SHUTDOWN_ACK_LIMIT, interruptible=False)
     if executor is not None:
+        if node is not None:
+            # Detach first: destroy_node() ends by waking the node's executor, and waking an
+            # EventsExecutor that is shut down hung until the stop watchdog's 3 s once in five
+            # rounds of the graph tests (a reference generator; stack: Node.destroy_node ->
+            # _wake_executor).
+            node.executor = None
         executor.shutdown(timeout_sec=SPIN_PERIOD)
     if node is not None:
         node.destroy_node()
