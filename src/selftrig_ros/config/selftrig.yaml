@@ -108,3 +108,4 @@
 /**/recorder:
   ros__parameters:
     use_sim_time: true             # log times in sim time; bag_path (and topics) come from the launcher
+    executor: events

@@ -10,6 +10,7 @@ bag_path : string, required. Directory of the new bag; an existing path is refus
 topics : string array, default every topic of :data:`selftrig_ros.topics.TOPICS`. Contract topics
     by name (relative names resolve in the node's namespace); any other topic as
     ``name=package/msg/Type``.
+executor : string, ``events`` (default) or ``single`` (nodes.runtime.make_executor).
 
 Publishes ``/diagnostics`` at 1 Hz with the keys of every other node (nodes.diagnostics):
 ``received/<topic>`` (messages written) and ``received_bytes/<topic>`` per topic (names as
@@ -28,7 +29,7 @@ from typing import Sequence
 
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -37,7 +38,8 @@ from selftrig_ros.core.errors import ConfigError, SelftrigError
 from selftrig_ros.nodes.diagnostics import Diagnostics
 from selftrig_ros.nodes.messages import topic_qos
 from selftrig_ros.nodes.readiness import Readiness
-from selftrig_ros.nodes.runtime import init_without_signal_handlers, shutdown, spin_until_stopped
+from selftrig_ros.nodes.runtime import (EXECUTORS, init_without_signal_handlers, make_executor, relay_errors,
+                                       shutdown, spin_once, spin_until_stopped)
 from selftrig_ros.topics import TOPICS, message_class, topic_spec, type_name_to_class_path
 
 NODE_NAME = "recorder"
@@ -147,8 +149,15 @@ class RecorderNode(Node):
             self.declare_parameter("topics", list(TOPICS), ParameterDescriptor(
                 type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
                 description="Topics to record: contract names, or 'name=package/msg/Type' for others."))
+            self.declare_parameter("executor", "events", ParameterDescriptor(
+                type=ParameterType.PARAMETER_STRING, read_only=True,
+                description="executor: events (rclpy's EventsExecutor) or single (SingleThreadedExecutor)"))
         except ParameterException as exc:  # a wrong-type override, e.g. bag_path:=5
             raise ConfigError(f"invalid parameter: {exc}") from None
+        executor = self.get_parameter("executor").get_parameter_value().string_value
+        if executor not in EXECUTORS:
+            raise ConfigError(f"parameter executor={executor!r} is not one of {', '.join(EXECUTORS)}")
+        self.executor_kind = executor
         return RecorderConfig.from_values(
             self.get_parameter("bag_path").get_parameter_value().string_value,
             list(self.get_parameter("topics").get_parameter_value().string_array_value),
@@ -161,9 +170,11 @@ class RecorderNode(Node):
             bag_topic = self.resolve_topic_name(selection.name)
             self._writer.add_topic(bag_topic, selection.type_name)
             self.bag_topics[selection.name] = bag_topic
+            key = selection.name.lstrip("/")
             self.create_subscription(
                 message_class(selection.class_path), selection.name,
-                lambda data, topic=bag_topic, key=selection.name.lstrip("/"): self._on_message(topic, key, data),
+                # Relayed: an error writing the bag ends the recorder from its spin loop, under any executor.
+                relay_errors(self, lambda data, topic=bag_topic, key=key: self._on_message(topic, key, data)),
                 topic_qos(selection.name, QUEUE_DEPTH, latched_depth=QUEUE_DEPTH), raw=True,
             )
 
@@ -178,7 +189,7 @@ class RecorderNode(Node):
         deadline = time.monotonic() + limit
         while self._writer is not None and time.monotonic() < deadline:
             written = sum(stats.messages for stats in self._writer.stats.values())
-            executor.spin_once(timeout_sec=0.01)
+            spin_once(executor, 0.01)
             if sum(stats.messages for stats in self._writer.stats.values()) == written:
                 return
 
@@ -205,12 +216,12 @@ def run(args: list[str] | None = None, *, parameter_overrides: Sequence[Paramete
     # during start-up, where the bag is being created, they only set the flag; the bag is closed
     # in ``finally`` (see nodes.runtime.install_stop_signals and nodes.runtime.shutdown).
     node: RecorderNode | None = None
-    executor: SingleThreadedExecutor | None = None
+    executor = None
     deadline = math.inf if duration_s is None else time.monotonic() + duration_s
     try:
         init_without_signal_handlers(args, interrupt_startup=False)
         node = RecorderNode(parameter_overrides=parameter_overrides)
-        executor = SingleThreadedExecutor()
+        executor = make_executor(node.executor_kind)
         executor.add_node(node)
         spin_until_stopped(executor, deadline=deadline)
         node.drain(executor, DRAIN_LIMIT)
