@@ -24,6 +24,8 @@ CONFIGS = {
     "mlp": {"kind": "mlp", "lr": 1e-2, "output_offset": 500.0, "output_scale": 500.0},
     "rbf": {"kind": "rbf", "centres_per_axis": [11, 11, 3, 3, 3], "lr": 0.5},
     "grid": {"kind": "grid", "points_per_axis": [11, 11, 3, 2, 2], "update": "nlms", "lr": 0.5},
+    "quadratic_residual": {"kind": "quadratic_residual", "hidden": 16, "window_radius": 30.0, "lr": 0.05,
+                           "steps_per_fit": 5, "initial_value": 500.0},
 }
 
 
@@ -321,3 +323,125 @@ def test_position_warp_round_trips_and_spends_resolution_near_the_origin():
     np.testing.assert_allclose(warped.denormalise(warped.normalise(features)), features, atol=1e-9)
     assert np.abs(warped.normalise(features)).max() <= 1.0
     assert warped.normalise(features)[0, 0] > 8 * (0.5 / domain.x_half_width)  # ~10x finer at 0.5 m
+
+
+# --------------------------------------------------------------------------------------------
+# Quadratic far field plus a windowed residual (docs/vi_tradeoff.md item 8)
+# --------------------------------------------------------------------------------------------
+
+SMALL = Domain(x_half_width=4.0)
+QUADRATIC_RESIDUAL = {"kind": "quadratic_residual", "hidden": 32, "window_radius": 1.2, "window_heading": 1.2,
+                      "relative_scale": 2.0, "lr": 3e-3, "steps_per_fit": 50}
+
+
+def _quadratic_residual(seed=0, **overrides):
+    return make_approximator({**QUADRATIC_RESIDUAL, **overrides}, domain=SMALL, rng=np.random.default_rng(seed))
+
+
+def _small_box_features(rng, n, near=0.5):
+    """Half the rows within ``near`` m / rad of the origin, half anywhere in SMALL, reference (1, 1)."""
+    half = np.where(rng.random(n) < 0.5, near, 1.0)
+    x12 = rng.uniform(-1.0, 1.0, (n, 2)) * (half * SMALL.x_half_width ** (half == 1.0))[:, None]
+    x3 = rng.uniform(-1.0, 1.0, n) * np.where(half == 1.0, np.pi, near)
+    return np.column_stack([x12, x3, np.ones((n, 2))])
+
+
+def _window_distance(features, radius=1.2, heading=1.2):
+    return np.sqrt((features[:, 0] ** 2 + features[:, 1] ** 2) / radius ** 2
+                   + 2.0 * (1.0 - np.cos(features[:, 2])) / heading ** 2)
+
+
+def _trained_quadratic_residual(seed=3):
+    """A model whose residual is non-zero: a few fits to a bowl with a dent at the origin."""
+    rng = np.random.default_rng(seed)
+    approximator = _quadratic_residual(seed)
+    features = _small_box_features(rng, 512)
+    approximator.fit_step(features, _dented_bowl(features))
+    return approximator
+
+
+def _dented_bowl(features):
+    """A value-like target: a quadratic bowl plus a narrow dent at the origin that no quadratic holds."""
+    x1, x2, x3 = features[:, 0], features[:, 1], features[:, 2]
+    bowl = 1.2 + 0.1 * x1 + 0.8 * x1 ** 2 + 1.5 * x2 ** 2 + 0.6 * (1.0 - np.cos(x3)) + 0.3 * x2 * np.sin(x3)
+    return bowl - 0.3 * np.exp(-(x1 ** 2 + x2 ** 2 + x3 ** 2) / (2 * 0.15 ** 2))
+
+
+def test_quadratic_residual_far_field_is_exactly_the_quadratic():
+    approximator = _trained_quadratic_residual()
+    assert float(approximator.state_dict()["residual.output.weight"].abs().max()) > 0  # the residual was trained
+    rng = np.random.default_rng(1)
+    features = _small_box_features(rng, 4000)
+    outside = _window_distance(features) >= 1.0
+    inside = _window_distance(features) < 0.5
+    assert outside.sum() > 500 and inside.sum() > 500
+    values, quadratic = approximator.predict(features), approximator.quadratic(features)
+    np.testing.assert_array_equal(values[outside], quadratic[outside])
+    assert np.abs(values[inside] - quadratic[inside]).max() > 1e-3
+
+
+def test_quadratic_residual_starts_as_its_quadratic_and_fit_quadratic_recovers_one():
+    rng = np.random.default_rng(2)
+    approximator = _quadratic_residual()
+    features = _small_box_features(rng, 600)
+    # Untrained: the residual's output weights are zero, so V = initial_value + |phi|^2.
+    phi = np.column_stack([features[:, 0], features[:, 1], np.sin(features[:, 2]), 1.0 - np.cos(features[:, 2])])
+    np.testing.assert_allclose(approximator.predict(features), (phi ** 2).sum(axis=1), rtol=0, atol=1e-12)
+    factor = np.tril(0.3 * rng.normal(size=(4, 4))) + np.eye(4)  # well conditioned
+    linear = rng.normal(size=4)
+    target = 0.7 + phi @ linear + ((phi @ factor) ** 2).sum(axis=1)
+    smallest = approximator.fit_quadratic(features, target)
+    assert smallest > 0  # a PSD quadratic: the projection did nothing
+    np.testing.assert_allclose(approximator.predict(features), target, rtol=1e-9, atol=1e-9)
+
+
+def test_quadratic_residual_fit_resolves_what_the_quadratic_cannot():
+    rng = np.random.default_rng(4)
+    approximator = _quadratic_residual(seed=4, steps_per_fit=400, lr=1e-2)
+    train = _small_box_features(rng, 2048, near=0.4)
+    approximator.fit_quadratic(train, _dented_bowl(train))
+    test = _small_box_features(rng, 2000, near=0.3)
+    near = _window_distance(test) < 0.4
+    quadratic_error = np.sqrt(np.mean((approximator.predict(test[near]) - _dented_bowl(test[near])) ** 2))
+    approximator.fit_step(train, _dented_bowl(train))
+    error = np.sqrt(np.mean((approximator.predict(test[near]) - _dented_bowl(test[near])) ** 2))
+    # The dent (depth 0.3, width 0.15) is beyond any quadratic; the windowed residual takes most of it.
+    assert quadratic_error > 0.05
+    assert error < 0.35 * quadratic_error
+
+
+def test_quadratic_residual_checkpoint_round_trip(tmp_path):
+    from selftrig_ros.core.artifacts import load_checkpoint, save_checkpoint
+
+    approximator = _trained_quadratic_residual()
+    path = tmp_path / "value.pt"
+    save_checkpoint(path, approximator, {"note": "test"})
+    loaded, card = load_checkpoint(path)
+    assert loaded.kind == "quadratic_residual" and card["approximator"] == approximator.config()
+    assert loaded.config()["window_radius"] == 1.2 and loaded.config()["domain"]["x_half_width"] == 4.0
+    probe = _small_box_features(np.random.default_rng(5), 1000)
+    np.testing.assert_array_equal(loaded.predict(probe), approximator.predict(probe))
+
+
+@pytest.mark.parametrize("key, value, match", [
+    ("window_heading", 4.0, "window_heading"), ("window_radius", 0.0, "window_radius"),
+    ("relative_scale", -1.0, "relative_scale"), ("steps_per_fit", 0, "steps_per_fit"),
+    ("residual_scale", float("nan"), "residual_scale"), ("widow_radius", 1.0, "widow_radius"),
+])
+def test_quadratic_residual_settings_are_validated(key, value, match):
+    with pytest.raises(ConfigError, match=match):
+        _quadratic_residual(**{key: value})
+
+
+def test_quadratic_residual_trains_inside_value_iteration():
+    """The factory kind plugs into train_value_function (baseline V_lb + approximator)."""
+    from selftrig_ros.core.problem import build_tau_max, load_problem
+    from selftrig_ros.core.value_iteration import TrainingConfig, train_value_function
+
+    problem = load_problem("tradeoff", ["domain.x_half_width=4.0"])
+    config = TrainingConfig(batch_size=64, max_steps=3, probe_states=50, evaluation_steps=1,
+                            reference_points=((1.0, 1.0),), reference_spread=0.0,
+                            approximator={**QUADRATIC_RESIDUAL, "steps_per_fit": 5})
+    result = train_value_function(problem=problem, tau_max=build_tau_max(problem), config=config)
+    assert result.steps == 3 and result.approximator.kind == "quadratic_residual"
+    assert np.isfinite(result.bellman_residual["sup"])

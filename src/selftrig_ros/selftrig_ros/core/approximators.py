@@ -13,6 +13,11 @@ The paper advocates no architecture; the user picks one by configuration:
     Multilinear interpolation on a regular grid: a local averager in Gordon's sense (a
     *contraction* approximator); an update moves node values toward the interpolation-weighted
     average of the targets.
+``"quadratic_residual"``
+    A quadratic form in (x1, x2, sin x3, 1 - cos x3) plus a small tanh MLP multiplied by a
+    compactly supported window around the origin: outside the window the value is exactly the
+    quadratic (the far field cannot drift by extrapolation), inside it the network resolves the
+    bowl where the closed loop lives (docs/vi_tradeoff.md, item 8).
 
 Features are rows ``(x1, x2, x3, v_r, w_r)`` (see :data:`FEATURES`). Every approximator maps
 them into the normalised box [-1, 1]^5 of a :class:`~selftrig_ros.core.config.Domain` (x1, x2 by
@@ -301,6 +306,43 @@ class GridSettings:
             raise ConfigError(f"lr (averaging step) must lie in (0, 1], got {self.lr!r}")
         _finite_float("initial_value", self.initial_value)
 
+
+@_settings
+class QuadraticResidualSettings:
+    """Constructor configuration of :class:`QuadraticResidualApproximator`.
+
+    ``window_radius`` [m] and ``window_heading`` [rad] are the semi-axes of the window in which
+    the residual network acts (it is exactly zero beyond them). ``residual_scale`` [cost units]
+    multiplies the network's raw output. ``initial_value`` [cost units] is the constant of the
+    quadratic at construction (the initial function is ``initial_value + |phi|^2`` with the
+    residual zero). ``lr`` is Adam's step size and ``steps_per_fit`` the full-batch Adam steps per
+    :meth:`QuadraticResidualApproximator.fit_step`. ``relative_scale`` [cost units] > 0 weights
+    each row's squared error by 1 / max(|target| / relative_scale, 1)^2 (errors count relative to
+    the target beyond it, so the far field does not dominate the fit); 0 = plain mean squared error.
+    """
+
+    hidden: int = 64
+    window_radius: float = 1.2
+    window_heading: float = 1.2
+    residual_scale: float = 1.0
+    initial_value: float = 0.0
+    lr: float = 3e-3
+    steps_per_fit: int = 100
+    relative_scale: float = 0.0
+
+    def __post_init__(self) -> None:
+        _positive_int("hidden", self.hidden)
+        _finite_float("window_radius", self.window_radius, positive=True)
+        _finite_float("window_heading", self.window_heading, positive=True)
+        if self.window_heading > math.pi:
+            raise ConfigError(f"window_heading must lie in (0, pi], got {self.window_heading!r}")
+        _finite_float("residual_scale", self.residual_scale, positive=True)
+        _finite_float("initial_value", self.initial_value)
+        _finite_float("lr", self.lr, positive=True)
+        _positive_int("steps_per_fit", self.steps_per_fit)
+        _finite_float("relative_scale", self.relative_scale)
+        if self.relative_scale < 0:
+            raise ConfigError(f"relative_scale must be >= 0 (0 = plain squared error), got {self.relative_scale!r}")
 
 
 def _settings_from_config(cls: type, kind: str, options: Mapping[str, Any]):
@@ -683,25 +725,245 @@ class GridApproximator(_TensorProductApproximator):
 
 
 # --------------------------------------------------------------------------------------------
+# Quadratic far field plus a windowed residual network
+# --------------------------------------------------------------------------------------------
+
+_QUADRATIC_WIDTH = 4
+_TRIANGLE = np.triu_indices(_QUADRATIC_WIDTH)
+
+
+def quadratic_features(features: np.ndarray) -> np.ndarray:
+    """phi(x) = (x1, x2, sin x3, 1 - cos x3), (N, 5) feature rows -> (N, 4): smooth and 2 pi-periodic in x3."""
+    x3 = features[:, 2]
+    return np.stack([features[:, 0], features[:, 1], np.sin(x3), 1.0 - np.cos(x3)], axis=1)
+
+
+class QuadraticResidualApproximator:
+    """V(f) = c + b'phi + phi' L L' phi + g(x) * scale * (w2 tanh(W1 z + b1) + b2).
+
+    phi = :func:`quadratic_features` (4,), L lower triangular (so L L' is positive
+    semi-definite and the far field is a bowl), g(x) = max(0, 1 - d^2)^3 with
+    d^2 = (x1^2 + x2^2) / rho^2 + 2 (1 - cos x3) / rho3^2 (rho = ``window_radius`` [m],
+    rho3 = ``window_heading`` [rad]): a C^2 window that is exactly zero for d >= 1, so there the
+    value *is* the quadratic. The residual's inputs are z = (x1 / rho, x2 / rho,
+    sin x3 / sin(min(rho3, pi / 2)), v_r, w_r normalised onto [-1, 1] by the domain).
+
+    The quadratic does not depend on the reference (v_r, w_r): the architecture is meant for
+    one segment, or references near one (docs/vi_tradeoff.md item 8 trains it at w_hat = (1, 1)).
+    Feature rows are clipped to the domain box first, like every approximator here.
+
+    Training: :meth:`fit_step` takes ``steps_per_fit`` full-batch Adam steps on all parameters
+    (moments persist across calls and are copied by :meth:`clone`, not saved by
+    :meth:`state_dict`); :meth:`fit_quadratic` solves for the quadratic alone by weighted
+    least squares (a warm start, e.g. from a policy evaluation), leaving the residual unchanged.
+    float64 throughout; ``predict`` runs in numpy on views of the torch parameters.
+    """
+
+    kind = "quadratic_residual"
+
+    def __init__(self, settings: QuadraticResidualSettings, domain: Domain, generator: torch.Generator) -> None:
+        self.settings = settings
+        self.domain = domain
+        self._centre, self._half = _domain_box(domain)
+        hidden = settings.hidden
+        self._heading_input = 1.0 / math.sin(min(settings.window_heading, 0.5 * math.pi))
+
+        def uniform(shape: tuple[int, ...], fan_in: int) -> torch.Tensor:
+            bound = 1.0 / math.sqrt(fan_in)
+            return torch.empty(shape, dtype=torch.float64).uniform_(-bound, bound, generator=generator)
+
+        self._params = {
+            "quadratic.constant": torch.full((1,), float(settings.initial_value), dtype=torch.float64),
+            "quadratic.linear": torch.zeros(_QUADRATIC_WIDTH, dtype=torch.float64),
+            "quadratic.cholesky": torch.eye(_QUADRATIC_WIDTH, dtype=torch.float64),
+            "residual.hidden.weight": uniform((hidden, _WIDTH), _WIDTH),
+            "residual.hidden.bias": uniform((hidden,), _WIDTH),
+            # Zero output weights: the initial function is the quadratic, the window adds nothing.
+            "residual.output.weight": torch.zeros((1, hidden), dtype=torch.float64),
+            "residual.output.bias": torch.zeros((1,), dtype=torch.float64),
+        }
+        for tensor in self._params.values():
+            tensor.requires_grad_(True)
+        self._optimizer = torch.optim.Adam(list(self._params.values()), lr=settings.lr)
+        self._step_scale = 1.0
+        self._views = {key: tensor.detach().numpy() for key, tensor in self._params.items()}
+
+    # -- shared pieces ---------------------------------------------------------------------
+    def _clipped(self, features: np.ndarray) -> np.ndarray:
+        array = as_batch(features, _WIDTH, "features")
+        return np.minimum(np.maximum(array, self._centre - self._half), self._centre + self._half)
+
+    def _window_and_inputs(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Window g (N,) and residual inputs z (N, 5) of clipped rows."""
+        rho, rho3 = self.settings.window_radius, self.settings.window_heading
+        d2 = (x[:, 0] ** 2 + x[:, 1] ** 2) / rho ** 2 + 2.0 * (1.0 - np.cos(x[:, 2])) / rho3 ** 2
+        window = np.maximum(1.0 - d2, 0.0) ** 3
+        z = np.empty_like(x)
+        z[:, :2] = x[:, :2] / rho
+        z[:, 2] = np.sin(x[:, 2]) * self._heading_input
+        z[:, 3:] = (x[:, 3:] - self._centre[3:]) / self._half[3:]
+        return window, z
+
+    def quadratic(self, features: np.ndarray) -> np.ndarray:
+        """The quadratic part alone at ``features`` (N, 5) -> (N,), cost units (the value beyond the window)."""
+        return self._quadratic(quadratic_features(self._clipped(features)))
+
+    def _quadratic(self, phi: np.ndarray) -> np.ndarray:
+        v = self._views
+        factor = np.tril(v["quadratic.cholesky"])
+        return v["quadratic.constant"][0] + phi @ v["quadratic.linear"] + np.sum((phi @ factor) ** 2, axis=1)
+
+    def predict(self, features: np.ndarray) -> np.ndarray:
+        """Values at ``features`` (N, 5) -> (N,) float64, cost units."""
+        x = self._clipped(features)
+        out = np.empty(x.shape[0])
+        v = self._views
+        for start in range(0, x.shape[0], _PREDICT_CHUNK):
+            rows = x[start:start + _PREDICT_CHUNK]
+            window, z = self._window_and_inputs(rows)
+            raw = np.tanh(z @ v["residual.hidden.weight"].T + v["residual.hidden.bias"]) @ v["residual.output.weight"][0]
+            out[start:start + _PREDICT_CHUNK] = (self._quadratic(quadratic_features(rows))
+                                                 + window * self.settings.residual_scale
+                                                 * (raw + v["residual.output.bias"][0]))
+        return out
+
+    def _weights(self, targets: np.ndarray) -> np.ndarray:
+        if self.settings.relative_scale == 0:
+            return np.ones_like(targets)
+        return 1.0 / np.maximum(np.abs(targets) / self.settings.relative_scale, 1.0) ** 2
+
+    def fit_step(self, features: np.ndarray, targets: np.ndarray) -> float:
+        """``steps_per_fit`` full-batch Adam steps on the (weighted) squared error.
+
+        Returns
+        -------
+        float
+            Mean (weighted, with ``relative_scale`` > 0) squared error on the batch before the
+            first step, cost units squared.
+        """
+        x = self._clipped(features)
+        target_array = _as_targets(targets, x.shape[0])
+        window, z = (torch.from_numpy(a) for a in self._window_and_inputs(x))
+        phi = torch.from_numpy(quadratic_features(x))
+        target = torch.from_numpy(target_array)
+        weights = torch.from_numpy(self._weights(target_array))
+        p = self._params
+        scale = self.settings.residual_scale
+        loss_before = math.nan
+        for step in range(self.settings.steps_per_fit):
+            self._optimizer.zero_grad(set_to_none=True)
+            quadratic = (p["quadratic.constant"][0] + phi @ p["quadratic.linear"]
+                         + ((phi @ torch.tril(p["quadratic.cholesky"])) ** 2).sum(dim=1))
+            hidden = torch.tanh(torch.addmm(p["residual.hidden.bias"], z, p["residual.hidden.weight"].T))
+            raw = torch.addmm(p["residual.output.bias"], hidden, p["residual.output.weight"].T)[:, 0]
+            loss = torch.mean(weights * (quadratic + window * scale * raw - target) ** 2)
+            if step == 0:
+                loss_before = float(loss.detach())
+            loss.backward()
+            self._optimizer.step()
+        return loss_before
+
+    def fit_quadratic(self, features: np.ndarray, targets: np.ndarray) -> float:
+        """Set (c, b, L) to the weighted least-squares quadratic of ``targets`` minus the residual.
+
+        The symmetric matrix of the fit is projected onto the positive semi-definite cone
+        (eigenvalues floored at 1e-9) before its Cholesky factor is stored.
+
+        Parameters
+        ----------
+        features : (N, 5) rows; targets : (N,) cost units. N must be at least 15 (the unknowns).
+
+        Returns
+        -------
+        float
+            Smallest eigenvalue of the fitted matrix before the projection (< 0: it was active).
+        """
+        x = self._clipped(features)
+        target_array = _as_targets(targets, x.shape[0])
+        if x.shape[0] < 15:
+            raise ShapeError(f"fit_quadratic needs at least 15 rows (the unknowns), got {x.shape[0]}")
+        with torch.no_grad():
+            saved = {key: tensor.clone() for key, tensor in self._params.items() if key.startswith("quadratic")}
+            for key in saved:
+                self._params[key].zero_()
+            residual = self.predict(x)  # the quadratic is zero now
+            for key, tensor in saved.items():
+                self._params[key].copy_(tensor)
+        phi = quadratic_features(x)
+        first, second = _TRIANGLE
+        products = phi[:, first] * phi[:, second] * np.where(first == second, 1.0, 2.0)
+        design = np.column_stack([np.ones(x.shape[0]), phi, products])
+        root = np.sqrt(self._weights(target_array))
+        solution = np.linalg.lstsq(design * root[:, None], (target_array - residual) * root, rcond=None)[0]
+        matrix = np.zeros((_QUADRATIC_WIDTH, _QUADRATIC_WIDTH))
+        matrix[_TRIANGLE] = solution[1 + _QUADRATIC_WIDTH:]
+        matrix = matrix + np.triu(matrix, 1).T
+        eigenvalues, vectors = np.linalg.eigh(matrix)
+        factor = np.linalg.cholesky((vectors * np.maximum(eigenvalues, 1e-9)) @ vectors.T)
+        with torch.no_grad():
+            self._params["quadratic.constant"][0] = solution[0]
+            self._params["quadratic.linear"].copy_(torch.from_numpy(solution[1:1 + _QUADRATIC_WIDTH]))
+            self._params["quadratic.cholesky"].copy_(torch.from_numpy(factor))
+        return float(eigenvalues.min())
+
+    # -- protocol plumbing -----------------------------------------------------------------
+    def _shapes(self) -> dict[str, tuple[int, ...]]:
+        return {key: tuple(tensor.shape) for key, tensor in self._params.items()}
+
+    def set_step_scale(self, scale: float) -> None:
+        self._step_scale = _step_scale(scale)
+        for group in self._optimizer.param_groups:
+            group["lr"] = self.settings.lr * self._step_scale
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {key: tensor.detach().clone() for key, tensor in self._params.items()}
+
+    def load_state_dict(self, state: Mapping[str, torch.Tensor]) -> None:
+        _check_state(self.kind, state, self._shapes())
+        with torch.no_grad():
+            for key, tensor in self._params.items():
+                tensor.copy_(state[key])  # in place: the numpy views stay valid
+
+    def config(self) -> dict:
+        return _config_dict(self.kind, self.settings, self.domain)
+
+    def clone(self) -> "QuadraticResidualApproximator":
+        copy = QuadraticResidualApproximator(self.settings, self.domain, torch.Generator().manual_seed(0))
+        copy.load_state_dict(self.state_dict())
+        moments = self._optimizer.state_dict()
+        copy._optimizer.load_state_dict({
+            "state": {index: {name: value.clone() if isinstance(value, torch.Tensor) else value
+                              for name, value in entry.items()}
+                      for index, entry in moments["state"].items()},
+            "param_groups": moments["param_groups"],
+        })
+        copy._step_scale = self._step_scale
+        return copy
+
+
+# --------------------------------------------------------------------------------------------
 # Factory
 # --------------------------------------------------------------------------------------------
 
-_KINDS = {"mlp": MLPSettings, "rbf": RBFSettings, "grid": GridSettings}
+_KINDS = {"mlp": MLPSettings, "rbf": RBFSettings, "grid": GridSettings,
+          "quadratic_residual": QuadraticResidualSettings}
 
 
 def make_approximator(config: Mapping, *, domain: Domain, rng: np.random.Generator) -> ValueApproximator:
-    """Build an approximator from ``{"kind": "mlp" | "rbf" | "grid", ...}``.
+    """Build an approximator from ``{"kind": "mlp" | "rbf" | "grid" | "quadratic_residual", ...}``.
 
     Parameters
     ----------
     config : mapping
-        ``kind`` plus the keys of :class:`MLPSettings`, :class:`RBFSettings` or
-        :class:`GridSettings` (missing keys take their defaults). A ``domain`` entry, as written
+        ``kind`` plus the keys of :class:`MLPSettings`, :class:`RBFSettings`,
+        :class:`GridSettings` or :class:`QuadraticResidualSettings` (missing keys take their
+        defaults). A ``domain`` entry, as written
         by ``config()``, is accepted when it equals ``domain``.
     domain : Domain
         Normalisation box of the features.
     rng : numpy.random.Generator
-        Seeds the MLP initialisation (one draw); the local architectures start at
+        Seeds the MLP's (and the quadratic-residual network's hidden layer's) initialisation
+        (one draw); the local architectures start at
         ``initial_value`` and draw nothing.
 
     Raises
@@ -726,6 +988,8 @@ def make_approximator(config: Mapping, *, domain: Domain, rng: np.random.Generat
     settings = _settings_from_config(_KINDS[kind], kind, options)
     if kind == "mlp":
         return MLPApproximator(settings, domain, _torch_generator(rng))
+    if kind == "quadratic_residual":
+        return QuadraticResidualApproximator(settings, domain, _torch_generator(rng))
     return (RBFApproximator if kind == "rbf" else GridApproximator)(settings, domain)
 
 
