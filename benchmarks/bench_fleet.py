@@ -4,9 +4,9 @@ For each fleet size N and executor (nodes.runtime.EXECUTORS), one lockstep run o
 real-time factor 1 (``selftrig graph --robots N``: one plant_sim, a reference generator, filter
 and controller per robot), no recorder. Measured side by side in one invocation:
 
-* ``sim_per_wall``: sim seconds per wall second from the plant's "graph ready" to its end of
-  run (its log's wall stamps). Lockstep holds sim time at every transmission until the answer
-  came, so a graph that cannot keep up runs slower than real time instead of losing samples.
+* ``sim_per_wall``: sim seconds per wall second over the steady window, from /clock as this
+  process receives it. Lockstep holds sim time at every transmission until the answer came, so
+  a graph that cannot keep up runs slower than real time instead of losing samples.
 * ``lockstep_timeouts``: lockstep waits that expired (the plant's log); any is a missed answer.
 * ``cores``: CPU seconds of every process of the run per wall second over the steady window
   (from ``STEADY_SKIP`` s after the start of sim time to ``STEADY_SKIP`` s before its end), and
@@ -71,33 +71,68 @@ def _plant_events(log: Path) -> dict[str, float]:
     return events
 
 
+class ClockWatch:
+    """The latest /clock of the run, in this process (a private rclpy context on the run's domain)."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rosgraph_msgs.msg import Clock
+
+        from selftrig_ros.nodes.messages import stamp_ns, topic_qos
+        from selftrig_ros.topics import CLOCK
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("bench_fleet_clock", context=self.context)
+        self.sim_ns = 0
+        self.node.create_subscription(Clock, CLOCK, lambda msg: setattr(self, "sim_ns", stamp_ns(msg.clock)),
+                                      topic_qos(CLOCK, 100))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, deadline: float) -> None:
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=min(0.05, max(deadline - time.monotonic(), 0.0)))
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
 def run_one(robots: int, executor: str, policy: str, duration: float, log_root: Path, domain_id: int) -> dict:
     log_dir = log_root / f"{executor}_{policy}_{robots}"
     overrides = run_overrides(duration=duration, real_time_factor=1.0, policy=policy, executor=executor)
     graph = Graph(domain_id=domain_id, log_dir=log_dir, overrides=overrides, nodes=GRAPH_NODES, robots=robots)
     plant_log = log_dir / "plant_sim.log"
-    samples: list[tuple[float, dict[str, float]]] = []
+    samples: list[tuple[float, int, dict[str, float]]] = []  # (wall, sim ns, CPU seconds by process)
+    clock = ClockWatch(domain_id)
     try:
         graph.start()
         deadline = time.monotonic() + 120.0 + 3.0 * duration
         while not (plant_log.exists() and "ready" in _plant_events(plant_log)):
             if time.monotonic() > deadline:
                 raise RuntimeError(f"{robots} robots ({executor}): the graph did not start")
-            time.sleep(0.1)
-        for when in (STEADY_SKIP, duration - STEADY_SKIP):
-            time.sleep(max(when - (time.time() - _plant_events(plant_log)["ready"]), 0.0))
-            samples.append((time.monotonic(), {key: _cpu_seconds(p.process.pid) for key, p in graph.processes.items()}))
+            clock.spin_until(time.monotonic() + 0.1)
+        started = time.monotonic()
+        for when in (STEADY_SKIP, duration - STEADY_SKIP):  # wall seconds after the start of sim time
+            clock.spin_until(started + when)
+            samples.append((time.monotonic(), clock.sim_ns,
+                            {key: _cpu_seconds(p.process.pid) for key, p in graph.processes.items()}))
         result = graph.wait(timeout=60.0 + 3.0 * duration)
     finally:
         graph.stop()
+        clock.close()
     events = _plant_events(plant_log)
-    (t0, first), (t1, last) = samples
+    (t0, sim0, first), (t1, sim1, last) = samples
     per_kind: dict[str, float] = {}
     for key in first:
         if first[key] is not None and last[key] is not None:
             kind = key.split("/")[-1]
             per_kind[kind] = per_kind.get(kind, 0.0) + (last[key] - first[key]) / (t1 - t0)
-    sim_per_wall = duration / (events["end"] - events["ready"]) if "end" in events else 0.0
+    # Over the steady window, from the clock itself: start-up and the end of the run excluded.
+    sim_per_wall = (sim1 - sim0) / 1e9 / (t1 - t0)
     keeps = result.ok and sim_per_wall >= KEEP_RATIO and events["timeouts"] == 0
     return {"robots": robots, "executor": executor, "policy": policy, "ok": result.ok,
             "sim_per_wall": round(sim_per_wall, 3),

@@ -54,7 +54,9 @@ t_i - ``reference_max_age`` arrived (so R2 is extrapolated from the sample of th
 generator tick), then until cmd_vel stamped t_i and a schedule stamped > t_i arrived; each wait
 is bounded by ``lockstep_timeout`` wall seconds (expiry is counted). In a fleet the waits are
 per robot and sim time stays at t_i until every robot with a transmission at t_i has its answer
-(phase ``holding``), so a fleet run is as deterministic as a single one. The command then applies
+(phase ``holding``), so a fleet run is as deterministic as a single one. The wall time of a hold
+(up to :data:`MAX_CATCH_UP`) is made up afterwards, at most ``max_step`` per tick, so that sim
+time keeps pace with ``real_time_factor`` on average instead of falling behind by every hold. The command then applies
 from t_i exactly. Without lockstep, time runs on and a command applies from the sim time at which
 it arrives (the sim-time delay grows with the real-time factor).
 
@@ -124,6 +126,8 @@ from selftrig_ros.topics import (
 
 #: Wall period of the start-up check [s] (the handshake's own evaluation runs every 0.05 s).
 STARTUP_PERIOD = 0.01
+#: Longest lockstep hold [wall s] that the plant makes up afterwards to keep pace with real time.
+MAX_CATCH_UP = 1.0
 #: A robot's name: a relative ROS namespace (letters, digits, underscores; '/' between tokens).
 ROBOT_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
 
@@ -444,6 +448,7 @@ class PlantSim(ConfiguredNode):
         self._end_held = False
         self._startup_deadline = time.monotonic() + cfg.startup_timeout
         self._last_wall = time.monotonic()
+        self._owed_wall = 0.0  # wall seconds of lockstep holds not yet made up (see _resolve_waits)
         self.finished = False
 
         self.gate = MessageGate(self, self.diagnostics, max_future=cfg.max_future, max_age=cfg.max_age,
@@ -496,18 +501,22 @@ class PlantSim(ConfiguredNode):
             self._last_wall = now
             self._startup()
         elif self._resolve_waits(now):
-            elapsed = min(now - self._last_wall, self.config.max_step)
+            credit = now - self._last_wall + self._owed_wall
+            elapsed = min(credit, self.config.max_step)
+            self._owed_wall = credit - elapsed if self.config.lockstep else 0.0
             self._last_wall = now
             target = self.t_ns + round(elapsed * self.config.real_time_factor * NS_PER_S)
             while self.phase == "running" and self.t_ns < target:
                 self._advance_until(target)
+            if self.config.lockstep and self.phase == "holding":  # the credit not used is still owed
+                self._owed_wall += (target - self.t_ns) / (self.config.real_time_factor * NS_PER_S)
         self._arm_tick()
 
     def _arm_tick(self) -> None:
         """Set the tick timer to the wall time of the next event (the first wait deadline while holding)."""
         cfg = self.config
         if self.phase == "running":
-            wall = (self._next_event_ns() - self.t_ns) / (cfg.real_time_factor * NS_PER_S)
+            wall = (self._next_event_ns() - self.t_ns) / (cfg.real_time_factor * NS_PER_S) - self._owed_wall
         elif self.phase == "startup":
             wall = STARTUP_PERIOD
         else:
@@ -560,6 +569,11 @@ class PlantSim(ConfiguredNode):
         if any(robot.wait for robot in self.robots):
             return False
         self._set_phase("running")
+        # The hold is owed to the real-time schedule and repaid (at most max_step per tick) while
+        # running, so that sim time keeps pace with the wall clock on average; a fleet holds once
+        # per transmission of any robot, and without repaying it the fleet fell behind real time
+        # by the sum of its holds. Bounded: a longer stall (a frozen node) is not made up.
+        self._owed_wall = min(self._owed_wall + now - self._last_wall, MAX_CATCH_UP)
         self._last_wall = now
         return True
 
