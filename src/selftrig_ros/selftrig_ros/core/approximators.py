@@ -400,7 +400,44 @@ def _torch_generator(rng: np.random.Generator) -> torch.Generator:
 # MLP
 # --------------------------------------------------------------------------------------------
 
-class MLPApproximator:
+class _TorchParameters:
+    """Protocol plumbing of the approximators whose parameters are named torch tensors
+    (``self._params``) trained by one optimizer (``self._optimizer``, learning rate
+    ``self.settings.lr``)."""
+
+    def _shapes(self) -> dict[str, tuple[int, ...]]:
+        return {key: tuple(tensor.shape) for key, tensor in self._params.items()}
+
+    def set_step_scale(self, scale: float) -> None:
+        self._step_scale = _step_scale(scale)
+        for group in self._optimizer.param_groups:
+            group["lr"] = self.settings.lr * self._step_scale
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {key: tensor.detach().clone() for key, tensor in self._params.items()}
+
+    def load_state_dict(self, state: Mapping[str, torch.Tensor]) -> None:
+        _check_state(self.kind, state, self._shapes())
+        with torch.no_grad():
+            for key, tensor in self._params.items():
+                tensor.copy_(state[key])  # in place: the numpy views stay valid
+
+    def _copy_training_state(self, copy) -> None:
+        """Parameters, optimizer moments and step scale of ``self`` into ``copy`` (for clone)."""
+        copy.load_state_dict(self.state_dict())
+        # Optimizer.load_state_dict keeps the given moment tensors when dtype and device already
+        # match, and Adam updates them in place: clone them so the copies stay independent.
+        moments = self._optimizer.state_dict()
+        copy._optimizer.load_state_dict({
+            "state": {index: {name: value.clone() if isinstance(value, torch.Tensor) else value
+                              for name, value in entry.items()}
+                      for index, entry in moments["state"].items()},
+            "param_groups": moments["param_groups"],
+        })
+        copy._step_scale = self._step_scale
+
+
+class MLPApproximator(_TorchParameters):
     """The paper's multilayer perceptron V = offset + scale * (w2 tanh(W1 z + b1) + b2).
 
     float64 throughout: the Bellman targets, the rest of the core and the Desired-Properties
@@ -498,39 +535,12 @@ class MLPApproximator:
             self._optimizer.step()
         return loss_before
 
-    def _shapes(self) -> dict[str, tuple[int, ...]]:
-        return {key: tuple(tensor.shape) for key, tensor in self._params.items()}
-
-    def set_step_scale(self, scale: float) -> None:
-        self._step_scale = _step_scale(scale)
-        for group in self._optimizer.param_groups:
-            group["lr"] = self.settings.lr * self._step_scale
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        return {key: tensor.detach().clone() for key, tensor in self._params.items()}
-
-    def load_state_dict(self, state: Mapping[str, torch.Tensor]) -> None:
-        _check_state(self.kind, state, self._shapes())
-        with torch.no_grad():
-            for key, tensor in self._params.items():
-                tensor.copy_(state[key])  # in place: the numpy views stay valid
-
     def config(self) -> dict:
         return _config_dict(self.kind, self.settings, self._normaliser.domain)
 
     def clone(self) -> "MLPApproximator":
         copy = MLPApproximator(self.settings, self._normaliser.domain, torch.Generator().manual_seed(0))
-        copy.load_state_dict(self.state_dict())
-        # Optimizer.load_state_dict keeps the given moment tensors when dtype and device already
-        # match, and Adam updates them in place: clone them so the copies stay independent.
-        moments = self._optimizer.state_dict()
-        copy._optimizer.load_state_dict({
-            "state": {index: {name: value.clone() if isinstance(value, torch.Tensor) else value
-                              for name, value in entry.items()}
-                      for index, entry in moments["state"].items()},
-            "param_groups": moments["param_groups"],
-        })
-        copy._step_scale = self._step_scale
+        self._copy_training_state(copy)
         return copy
 
 
@@ -738,7 +748,7 @@ def quadratic_features(features: np.ndarray) -> np.ndarray:
     return np.stack([features[:, 0], features[:, 1], np.sin(x3), 1.0 - np.cos(x3)], axis=1)
 
 
-class QuadraticResidualApproximator:
+class QuadraticResidualApproximator(_TorchParameters):
     """V(f) = c + b'phi + phi' L L' phi + g(x) * scale * (w2 tanh(W1 z + b1) + b2).
 
     phi = :func:`quadratic_features` (4,), L lower triangular (so L L' is positive
@@ -907,37 +917,12 @@ class QuadraticResidualApproximator:
         return float(eigenvalues.min())
 
     # -- protocol plumbing -----------------------------------------------------------------
-    def _shapes(self) -> dict[str, tuple[int, ...]]:
-        return {key: tuple(tensor.shape) for key, tensor in self._params.items()}
-
-    def set_step_scale(self, scale: float) -> None:
-        self._step_scale = _step_scale(scale)
-        for group in self._optimizer.param_groups:
-            group["lr"] = self.settings.lr * self._step_scale
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        return {key: tensor.detach().clone() for key, tensor in self._params.items()}
-
-    def load_state_dict(self, state: Mapping[str, torch.Tensor]) -> None:
-        _check_state(self.kind, state, self._shapes())
-        with torch.no_grad():
-            for key, tensor in self._params.items():
-                tensor.copy_(state[key])  # in place: the numpy views stay valid
-
     def config(self) -> dict:
         return _config_dict(self.kind, self.settings, self.domain)
 
     def clone(self) -> "QuadraticResidualApproximator":
         copy = QuadraticResidualApproximator(self.settings, self.domain, torch.Generator().manual_seed(0))
-        copy.load_state_dict(self.state_dict())
-        moments = self._optimizer.state_dict()
-        copy._optimizer.load_state_dict({
-            "state": {index: {name: value.clone() if isinstance(value, torch.Tensor) else value
-                              for name, value in entry.items()}
-                      for index, entry in moments["state"].items()},
-            "param_groups": moments["param_groups"],
-        })
-        copy._step_scale = self._step_scale
+        self._copy_training_state(copy)
         return copy
 
 
