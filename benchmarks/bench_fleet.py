@@ -6,7 +6,8 @@ and controller per robot), no recorder. Measured side by side in one invocation:
 
 * ``sim_per_wall``: sim seconds per wall second over the steady window, from /clock as this
   process receives it. Lockstep holds sim time at every transmission until the answer came, so
-  a graph that cannot keep up runs slower than real time instead of losing samples.
+  a graph that cannot keep up runs slower than real time instead of losing samples; the runs
+  set plant_sim's ``catch_up`` (holds made up afterwards).
 * ``lockstep_timeouts``: lockstep waits that expired (the plant's log); any is a missed answer.
 * ``cores``: CPU seconds of every process of the run per wall second over the steady window
   (from ``STEADY_SKIP`` s after the start of sim time to ``STEADY_SKIP`` s before its end), and
@@ -104,6 +105,7 @@ class ClockWatch:
 def run_one(robots: int, executor: str, policy: str, duration: float, log_root: Path, domain_id: int) -> dict:
     log_dir = log_root / f"{executor}_{policy}_{robots}"
     overrides = run_overrides(duration=duration, real_time_factor=1.0, policy=policy, executor=executor)
+    overrides["plant_sim"]["catch_up"] = True  # holds made up: sim time keeps pace with real time
     graph = Graph(domain_id=domain_id, log_dir=log_dir, overrides=overrides, nodes=GRAPH_NODES, robots=robots)
     plant_log = log_dir / "plant_sim.log"
     samples: list[tuple[float, int, dict[str, float]]] = []  # (wall, sim ns, CPU seconds by process)

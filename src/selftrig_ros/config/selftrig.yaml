@@ -23,6 +23,7 @@
     clock_rate: 100.0              # /clock rate [Hz sim]
     pose_rate: 50.0                # robot/pose rate [Hz sim]
     lockstep: true                 # hold sim time at each transmission until the controller answered
+    catch_up: false                # lockstep: make up each hold's wall time (fleets at real time; see plant_sim)
     lockstep_timeout: 2.0          # wall seconds per lockstep wait
     reference_max_age: 0.02        # = 1 / reference_generator.rate
     fallback_interval: 0.1         # transmit after this long when no schedule arrived [s] (< every tau_max)
@@ -108,4 +109,4 @@
 /**/recorder:
   ros__parameters:
     use_sim_time: true             # log times in sim time; bag_path (and topics) come from the launcher
-    executor: events
+    executor: single               # not events: it once lost a topic after a 1.5 s stall (recorder.py)

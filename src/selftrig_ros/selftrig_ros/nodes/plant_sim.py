@@ -54,9 +54,13 @@ t_i - ``reference_max_age`` arrived (so R2 is extrapolated from the sample of th
 generator tick), then until cmd_vel stamped t_i and a schedule stamped > t_i arrived; each wait
 is bounded by ``lockstep_timeout`` wall seconds (expiry is counted). In a fleet the waits are
 per robot and sim time stays at t_i until every robot with a transmission at t_i has its answer
-(phase ``holding``), so a fleet run is as deterministic as a single one. The wall time of a hold
-(up to :data:`MAX_CATCH_UP`) is made up afterwards, at most ``max_step`` per tick, so that sim
-time keeps pace with ``real_time_factor`` on average instead of falling behind by every hold. The command then applies
+(phase ``holding``), so a fleet run is as deterministic as a single one. With ``catch_up`` the
+wall time of a hold (up to :data:`MAX_CATCH_UP`) is made up afterwards, at most ``max_step`` per
+tick, so that sim time keeps pace with ``real_time_factor`` on average instead of falling behind
+by every hold (a fleet holds once per transmission of any robot). It is off by default: it
+shortens the wall time after a stall of a reader before the run ends, and a recorder frozen for
+1.5 s then lost the transmission streams of writers that stopped before it caught up
+(tests/test_faults_recorder.py, 1 run in 3 or 4). The command then applies
 from t_i exactly. Without lockstep, time runs on and a command applies from the sim time at which
 it arrives (the sim-time delay grows with the real-time factor).
 
@@ -142,6 +146,8 @@ class PlantParams:
                               "a measurement by at most the receivers' max_future (0.05 s)", low=20.0, high=10000.0)
     pose_rate: float = param(50.0, "robot/pose publication rate [Hz of sim time]", low=0.1, high=10000.0)
     lockstep: bool = param(True, "hold sim time at each transmission until the controller answered", read_only=False)
+    catch_up: bool = param(False, "lockstep: make up the wall time of each hold afterwards, so that sim time keeps "
+                           "pace with real_time_factor on average (for fleets at real time)", read_only=False)
     lockstep_timeout: float = param(2.0, "longest wall wait of one lockstep phase [s]", low=1e-3, high=600.0,
                                     read_only=False)
     reference_max_age: float = param(0.02, "lockstep waits for a reference sample newer than t_i minus this [s]; "
@@ -432,10 +438,6 @@ class SimulatedRobot:
         self.plant.diagnostics.published(self.topic(ROBOT_POSE))
         self._trail.add(t_ns, self.pose, self.u, self.plant.diagnostics)
 
-    @property
-    def grid_publishers(self) -> tuple:
-        return (self._robot_pub,)
-
 
 class PlantSim(ConfiguredNode):
     def __init__(self, **node_kwargs) -> None:
@@ -503,12 +505,12 @@ class PlantSim(ConfiguredNode):
         elif self._resolve_waits(now):
             credit = now - self._last_wall + self._owed_wall
             elapsed = min(credit, self.config.max_step)
-            self._owed_wall = credit - elapsed if self.config.lockstep else 0.0
+            self._owed_wall = credit - elapsed if self._catching_up() else 0.0
             self._last_wall = now
             target = self.t_ns + round(elapsed * self.config.real_time_factor * NS_PER_S)
             while self.phase == "running" and self.t_ns < target:
                 self._advance_until(target)
-            if self.config.lockstep and self.phase == "holding":  # the credit not used is still owed
+            if self._catching_up() and self.phase == "holding":  # the credit not used is still owed
                 self._owed_wall += (target - self.t_ns) / (self.config.real_time_factor * NS_PER_S)
         self._arm_tick()
 
@@ -569,13 +571,17 @@ class PlantSim(ConfiguredNode):
         if any(robot.wait for robot in self.robots):
             return False
         self._set_phase("running")
-        # The hold is owed to the real-time schedule and repaid (at most max_step per tick) while
-        # running, so that sim time keeps pace with the wall clock on average; a fleet holds once
-        # per transmission of any robot, and without repaying it the fleet fell behind real time
-        # by the sum of its holds. Bounded: a longer stall (a frozen node) is not made up.
-        self._owed_wall = min(self._owed_wall + now - self._last_wall, MAX_CATCH_UP)
+        # catch_up: the hold is owed to the real-time schedule and repaid (at most max_step per
+        # tick) while running, so that sim time keeps pace with the wall clock on average; a fleet
+        # holds once per transmission of any robot, and without repaying it the fleet fell behind
+        # real time by the sum of its holds. Bounded: a longer stall (a frozen node) is not made up.
+        if self._catching_up():
+            self._owed_wall = min(self._owed_wall + now - self._last_wall, MAX_CATCH_UP)
         self._last_wall = now
         return True
+
+    def _catching_up(self) -> bool:
+        return self.config.lockstep and self.config.catch_up
 
     def _next_grid(self, step_ns: int) -> int:
         return (self.t_ns // step_ns + 1) * step_ns
@@ -637,9 +643,11 @@ class PlantSim(ConfiguredNode):
         self.diagnostics.publish()
         self.finished = True
         self._timer.cancel()
-        # Bounded (as the two 2 s waits it replaces) and ended by SIGINT/SIGTERM at once.
-        wait_for_all_acked((self._clock_pub,) + tuple(p for r in self.robots for p in r.grid_publishers),
-                           timeout=4.0)
+        # Every writer of the plant, not only the grid streams: a recorder that is behind (a
+        # stall) takes the transmission streams last, and a writer gone before it acknowledged
+        # them takes them along (tests/test_faults_recorder.py once lost 56 of 67 measurements so).
+        # Bounded, and ended by SIGINT/SIGTERM at once.
+        wait_for_all_acked(list(self.publishers), timeout=4.0)
         count = sum(len(robot.transmissions) for robot in self.robots)
         self.get_logger().info(f"duration {self.config.duration:g} s reached after {count} transmissions"
                                + (f" of {len(self.robots)} robots" if len(self.robots) > 1 else ""))

@@ -10,7 +10,8 @@ bag_path : string, required. Directory of the new bag; an existing path is refus
 topics : string array, default every topic of :data:`selftrig_ros.topics.TOPICS`. Contract topics
     by name (relative names resolve in the node's namespace); any other topic as
     ``name=package/msg/Type``.
-executor : string, ``events`` (default) or ``single`` (nodes.runtime.make_executor).
+executor : string, ``single`` (default) or ``events`` (nodes.runtime.make_executor; see the
+    parameter's declaration for why the recorder does not follow the nodes' default).
 
 Publishes ``/diagnostics`` at 1 Hz with the keys of every other node (nodes.diagnostics):
 ``received/<topic>`` (messages written) and ``received_bytes/<topic>`` per topic (names as
@@ -149,9 +150,13 @@ class RecorderNode(Node):
             self.declare_parameter("topics", list(TOPICS), ParameterDescriptor(
                 type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
                 description="Topics to record: contract names, or 'name=package/msg/Type' for others."))
-            self.declare_parameter("executor", "events", ParameterDescriptor(
+            # single by default: under the EventsExecutor, a recorder frozen for 1.5 s (SIGSTOP,
+            # tests/test_faults_recorder.py) once received no selftrig/measurement at all after it
+            # resumed (56 of 67 lost) while every other topic was complete; cause not found.
+            self.declare_parameter("executor", "single", ParameterDescriptor(
                 type=ParameterType.PARAMETER_STRING, read_only=True,
-                description="executor: events (rclpy's EventsExecutor) or single (SingleThreadedExecutor)"))
+                description="executor: single (SingleThreadedExecutor) or events (rclpy's EventsExecutor: "
+                            "less CPU, but it once lost a topic after a stall)"))
         except ParameterException as exc:  # a wrong-type override, e.g. bag_path:=5
             raise ConfigError(f"invalid parameter: {exc}") from None
         executor = self.get_parameter("executor").get_parameter_value().string_value

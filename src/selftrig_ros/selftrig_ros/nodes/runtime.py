@@ -199,7 +199,7 @@ def spin_until_stopped(executor, *, deadline: float = math.inf) -> None:
 #: writer destroyed with unacknowledged samples takes them along, and a recorder that is behind
 #: (a loaded machine) then lacks the last estimates and schedules of the run. Within the 1 s a
 #: stop may take.
-SHUTDOWN_ACK_LIMIT = 0.3
+SHUTDOWN_ACK_LIMIT = 0.6
 
 
 def wait_for_all_acked(publishers, timeout: float, *, interruptible: bool = True) -> bool:
