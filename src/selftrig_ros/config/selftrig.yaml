@@ -109,4 +109,4 @@
 /**/recorder:
   ros__parameters:
     use_sim_time: true             # log times in sim time; bag_path (and topics) come from the launcher
-    executor: single               # not events: it once lost a topic after a 1.5 s stall (recorder.py)
+    executor: single               # see recorder.py (events: less CPU, not re-measured under the stall test)

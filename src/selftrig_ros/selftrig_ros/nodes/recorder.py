@@ -150,13 +150,14 @@ class RecorderNode(Node):
             self.declare_parameter("topics", list(TOPICS), ParameterDescriptor(
                 type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
                 description="Topics to record: contract names, or 'name=package/msg/Type' for others."))
-            # single by default: under the EventsExecutor, a recorder frozen for 1.5 s (SIGSTOP,
-            # tests/test_faults_recorder.py) once received no selftrig/measurement at all after it
-            # resumed (56 of 67 lost) while every other topic was complete; cause not found.
+            # single by default, the executor every recorder test has passed with under the stall
+            # test (tests/test_faults_recorder.py). A loss first seen there with events turned out
+            # to be the writers' (they stopped before the recorder had caught up: plant_sim's
+            # catch_up); events has not been re-measured under that test since.
             self.declare_parameter("executor", "single", ParameterDescriptor(
                 type=ParameterType.PARAMETER_STRING, read_only=True,
-                description="executor: single (SingleThreadedExecutor) or events (rclpy's EventsExecutor: "
-                            "less CPU, but it once lost a topic after a stall)"))
+                description="executor: single (SingleThreadedExecutor) or events (rclpy's EventsExecutor, "
+                            "less CPU per message)"))
         except ParameterException as exc:  # a wrong-type override, e.g. bag_path:=5
             raise ConfigError(f"invalid parameter: {exc}") from None
         executor = self.get_parameter("executor").get_parameter_value().string_value
