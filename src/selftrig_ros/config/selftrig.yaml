@@ -109,4 +109,4 @@
 /**/recorder:
   ros__parameters:
     use_sim_time: true             # log times in sim time; bag_path (and topics) come from the launcher
-    executor: single               # see recorder.py (events: less CPU, not re-measured under the stall test)
+    executor: events               # as the nodes (half the CPU: it keeps up after a stall, recorder.py)

@@ -10,8 +10,7 @@ bag_path : string, required. Directory of the new bag; an existing path is refus
 topics : string array, default every topic of :data:`selftrig_ros.topics.TOPICS`. Contract topics
     by name (relative names resolve in the node's namespace); any other topic as
     ``name=package/msg/Type``.
-executor : string, ``single`` (default) or ``events`` (nodes.runtime.make_executor; see the
-    parameter's declaration for why the recorder does not follow the nodes' default).
+executor : string, ``events`` (default, as the nodes) or ``single`` (nodes.runtime.make_executor).
 
 Publishes ``/diagnostics`` at 1 Hz with the keys of every other node (nodes.diagnostics):
 ``received/<topic>`` (messages written) and ``received_bytes/<topic>`` per topic (names as
@@ -150,11 +149,12 @@ class RecorderNode(Node):
             self.declare_parameter("topics", list(TOPICS), ParameterDescriptor(
                 type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
                 description="Topics to record: contract names, or 'name=package/msg/Type' for others."))
-            # single by default, the executor every recorder test has passed with under the stall
-            # test (tests/test_faults_recorder.py). A loss first seen there with events turned out
-            # to be the writers' (they stopped before the recorder had caught up: plant_sim's
-            # catch_up); events has not been re-measured under that test since.
-            self.declare_parameter("executor", "single", ParameterDescriptor(
+            # events, as the nodes: beside a one-core CPU hog the stall test
+            # (tests/test_faults_recorder.py: the recorder frozen 1.5 s at 10x) lost the last 6 s
+            # of /clock with single (it could not work off its backlog before its drain limit) and
+            # passed 4 of 4 with events. (A loss first seen there with events was the writers':
+            # they stopped before the recorder had caught up, with plant_sim's catch_up.)
+            self.declare_parameter("executor", "events", ParameterDescriptor(
                 type=ParameterType.PARAMETER_STRING, read_only=True,
                 description="executor: single (SingleThreadedExecutor) or events (rclpy's EventsExecutor, "
                             "less CPU per message)"))
