@@ -136,11 +136,12 @@ def make_executor(kind: str = "events", context=None):
     with the node's entities: with the /clock and 50 Hz streams that every node receives, one
     robot's graph took 0.44 core at real time with ``single`` and 0.22 with ``events`` (steady
     state, measured side by side; benchmarks/bench_fleet.py for fleets). It is experimental in
-    Jazzy, and two things had to change for it: a sim-time timer due exactly at an instant where
+    Jazzy, and three things had to change for it: a sim-time timer due exactly at an instant where
     the plant holds the clock did not fire (the reference generator is now driven by the /clock
-    messages, not by a timer), and an exception raised in a callback is logged and swallowed (so
+    messages, not by a timer); an exception raised in a callback is logged and swallowed (so
     callbacks are wrapped with :func:`relay_errors` and :func:`spin_once` raises the error from
-    the spin loop, under either executor).
+    the spin loop, under either executor); waking it after its shutdown could hang (so
+    :func:`shutdown` detaches the node first).
     """
     if kind == "events":
         return EventsExecutor(context=context)
