@@ -445,3 +445,89 @@ def test_quadratic_residual_trains_inside_value_iteration():
     result = train_value_function(problem=problem, tau_max=build_tau_max(problem), config=config)
     assert result.steps == 3 and result.approximator.kind == "quadratic_residual"
     assert np.isfinite(result.bellman_residual["sup"])
+
+
+def test_quadratic_residual_segments_hold_one_quadratic_each():
+    """Rows use the quadratic of their nearest segment; fit_quadratic recovers each segment's own bowl."""
+    rng = np.random.default_rng(6)
+    approximator = _quadratic_residual(segments=[[1.0, 1.0], [2.0, 2.0]])
+    features = _small_box_features(rng, 1200)
+    features[600:, 3:] = [2.1, 1.9]  # nearest to (2, 2); the rest sit at (1, 1)
+    phi = np.column_stack([features[:, 0], features[:, 1], np.sin(features[:, 2]), 1.0 - np.cos(features[:, 2])])
+    target = np.where(np.arange(1200) < 600, 0.5 + 1.0 * (phi ** 2).sum(axis=1), 2.0 + 3.0 * phi[:, 1] ** 2)
+    approximator.fit_quadratic(features, target)
+    np.testing.assert_allclose(approximator.predict(features), target, rtol=1e-7, atol=1e-7)
+    np.testing.assert_array_equal(approximator.segment_of(features), np.repeat([0, 1], 600))
+    # One quadratic for both cannot hold two different bowls.
+    single = _quadratic_residual()
+    single.fit_quadratic(features, target)
+    assert np.abs(single.predict(features) - target).max() > 0.1
+    # A segment without rows keeps its quadratic; one with too few rows is refused, naming the counts.
+    before = approximator.predict(features[600:])
+    approximator.fit_quadratic(features[:600], target[:600] + 1.0)
+    np.testing.assert_array_equal(approximator.predict(features[600:]), before)
+    with pytest.raises(ShapeError, match="per segment"):
+        approximator.fit_quadratic(features[590:620], target[590:620])
+
+
+@pytest.mark.parametrize("segments, match", [
+    ([[1.0]], "pairs"), ("1,1", "list"), ([[1.0, 1.0], [1.0, 1.0]], "distinct"), ([[1.0, float("inf")]], "segments"),
+])
+def test_quadratic_residual_segments_are_validated(segments, match):
+    with pytest.raises(ConfigError, match=match):
+        _quadratic_residual(segments=segments)
+
+
+def test_quadratic_residual_with_segments_round_trips(tmp_path):
+    from selftrig_ros.core.artifacts import load_checkpoint, save_checkpoint
+
+    approximator = _quadratic_residual(segments=[[1.0, 1.0], [0.6, 0.15]])
+    rng = np.random.default_rng(7)
+    features = _small_box_features(rng, 512)
+    features[256:, 3:] = [0.6, 0.15]
+    approximator.fit_step(features, _dented_bowl(features) + features[:, 3])
+    path = tmp_path / "value.pt"
+    save_checkpoint(path, approximator, {"note": "test"})
+    loaded, _card = load_checkpoint(path)
+    assert loaded.config()["segments"] == [[1.0, 1.0], [0.6, 0.15]]
+    np.testing.assert_array_equal(loaded.predict(features), approximator.predict(features))
+
+
+def test_quadratic_residual_conditioned_on_the_sampling_cost_interpolates_its_knots_in_log_s():
+    approximator = _quadratic_residual(sampling_cost_range=[1e-3, 1e3], cost_knots=3)  # knots at S = 1e-3, 1, 1e3
+    rng = np.random.default_rng(8)
+    base = _small_box_features(rng, 900)
+    costs = np.repeat([1e-3, 1.0, 1e3], 300)
+    features = np.column_stack([base, costs])
+    phi = np.column_stack([base[:, 0], base[:, 1], np.sin(base[:, 2]), 1.0 - np.cos(base[:, 2])])
+    level = np.log10(costs) / 3.0  # -1, 0, 1 at the knots
+    target = 1.0 + level + (2.0 + level) * (phi ** 2).sum(axis=1)
+    approximator.fit_quadratic(features, target)
+    np.testing.assert_allclose(approximator.predict(features), target, rtol=1e-7, atol=1e-7)
+    # Between the knots the quadratic is their interpolation in log S: at S = 10^1.5 halfway.
+    between = np.column_stack([base[:5], np.full(5, 10 ** 1.5)])
+    expected = 1.0 + 0.5 + 2.5 * (phi[:5] ** 2).sum(axis=1)
+    np.testing.assert_allclose(approximator.predict(between), expected, rtol=1e-7, atol=1e-7)
+    with pytest.raises(ShapeError):
+        approximator.predict(base)  # a conditioned value needs the sixth column
+    with pytest.raises(InvalidInputError, match="sampling cost"):
+        approximator.predict(np.column_stack([base[:2], [0.0, 1.0]]))
+    with pytest.raises(ConfigError, match="cost_knots"):
+        _quadratic_residual(sampling_cost_range=[1e-3, 1e3], cost_knots=1)
+
+
+def test_a_conditioned_quadratic_residual_trains_inside_value_iteration_and_binds_any_s():
+    from selftrig_ros.core.problem import build_tau_max, load_problem
+    from selftrig_ros.core.value_iteration import SamplingCostConditionedValue, TrainingConfig, train_value_function
+
+    problem = load_problem("tradeoff")
+    config = TrainingConfig(batch_size=400, max_steps=3, probe_states=80, evaluation_steps=2,
+                            evaluation_fit="least_squares", sampling_cost_range=(1e-3, 1e3), cost_groups=4,
+                            reference_points=((1.0, 1.0),), reference_spread=0.0,
+                            approximator={**QUADRATIC_RESIDUAL, "steps_per_fit": 5, "cost_knots": 2})
+    result = train_value_function(problem=problem, tau_max=build_tau_max(problem), config=config)
+    value = result.approximator
+    assert isinstance(value, SamplingCostConditionedValue) and value.sampling_cost_range == (1e-3, 1e3)
+    state = np.array([[0.0, 0.5, 0.0, 1.0, 1.0]])
+    cheap, dear = (value.with_sampling_cost(cost).predict(state)[0] for cost in (1e-3, 1e3))
+    assert np.isfinite(cheap) and dear > cheap  # the floor S / (1 - gamma^tau_max) alone grows with S

@@ -19,7 +19,7 @@ from selftrig_ros.core.problem import (check_node_parameters, dump_problem, load
 DOMAIN_ID = 86
 TRADEOFF = ProblemConfig(cost=CostParams(q=(1.0, 1.0, 1.0), r=(0.01, 0.01), sampling_cost=0.01, gamma=0.96,
                                          discounting="smdp"),
-                         domain=Domain(x_half_width=8.0), tau_max=TauMaxSpec(name="lmi"))
+                         domain=Domain(x_half_width=4.0), tau_max=TauMaxSpec(name="lmi"))
 
 
 # ------------------------------------------------------------------ presets and files
@@ -170,7 +170,7 @@ def test_evaluate_runs_on_the_tradeoff_preset(tmp_path, capsys):
                  "--episodes", "1", "--particles", "100", "--no-progress", "--json", str(target)])
     assert code == 0, capsys.readouterr().err
     document = json.loads(target.read_text())
-    assert document["problem"]["cost"]["sampling_cost"] == 0.01 and document["problem"]["domain"]["x_half_width"] == 8.0
+    assert document["problem"]["cost"]["sampling_cost"] == 0.01 and document["problem"]["domain"]["x_half_width"] == 4.0
 
 
 def test_graph_hands_the_resolved_problem_to_the_nodes(tmp_path):

@@ -194,3 +194,77 @@ def test_the_two_ways_of_choosing_target_intervals_are_exclusive():
 
     with pytest.raises(ConfigError, match="improve_every and double_estimator"):
         _tiny(improve_every=2, double_estimator=True)
+
+
+def test_sampling_boxes_draw_each_box_with_its_share_and_bounds():
+    from selftrig_ros.core.value_iteration import sample_states
+
+    config = TrainingConfig(sampling_boxes=[[3, 0.4, 0.2], [1, 50.0, 3.14159]])
+    features = sample_states(np.random.default_rng(0), 20000, PROBLEM, config)
+    inner = (np.abs(features[:, :2]).max(axis=1) <= 0.4) & (np.abs(features[:, 2]) <= 0.2)
+    # 3/4 of the rows from the inner box, plus the outer box's few rows that land inside it.
+    assert 0.73 < inner.mean() < 0.77
+    assert np.abs(features[:, :2]).max() <= 50.0 and np.abs(features[:, :2]).max() > 40.0
+    clipped = sample_states(np.random.default_rng(0), 1000, PROBLEM,
+                            TrainingConfig(sampling_boxes=[[1, 1e6, 1.0]]))
+    assert np.abs(clipped[:, :2]).max() <= PROBLEM.domain.x_half_width  # boxes are cut to the domain
+
+
+@pytest.mark.parametrize("overrides, match", [
+    (["sampling_boxes=[[0, 1, 1]]"], "share > 0"), (["sampling_boxes=[[1, 1, 4]]"], "heading"),
+    (["sampling_boxes=[[1, 1]]"], "sampling_boxes entry"), (["stopping=never"], "stopping"),
+    (["interval_tolerance=0"], "interval_tolerance"), (["evaluation_fit=exact"], "evaluation_fit"),
+    (["check_every=0"], "check_every"),
+])
+def test_new_training_fields_are_validated_by_name(overrides, match):
+    from selftrig_ros.core.errors import ConfigError
+    from selftrig_ros.core.value_iteration import training_config
+
+    with pytest.raises(ConfigError, match=match):
+        training_config({}, overrides)
+
+
+def test_greedy_interval_rule_stops_when_the_percentiles_settle_and_not_before():
+    base = dict(SMALL, max_steps=60, stopping="greedy_intervals", check_every=5, patience=3, approximator=GRID)
+    # Any move counts as settled: the first check has nothing to compare with, so the run stops
+    # at the (1 + patience)-th check.
+    loose = train_value_function(problem=PROBLEM, tau_max=TAU_MAX, config=TrainingConfig(**base, interval_tolerance=0.999))
+    assert loose.converged and loose.steps == 5 * (1 + 3)
+    assert [row[0] for row in loose.history["intervals"]] == [5, 10, 15, 20]
+    # A real tolerance: replaying the recorded checks says where the rule had to stop.
+    run = train_value_function(problem=PROBLEM, tau_max=TAU_MAX, config=TrainingConfig(**base, interval_tolerance=0.05))
+    checks = np.asarray(run.history["intervals"])
+    moved = np.r_[np.inf, np.abs(np.diff(checks[:, 1:], axis=0)).max(axis=1)]
+    streak = 0
+    expected = None
+    for step, move in zip(checks[:, 0], moved):
+        streak = streak + 1 if move < 0.05 else 0
+        if streak == 3:
+            expected = int(step)
+            break
+    assert moved.max() > 0.05  # this run's percentiles did move: the rule had something to wait for
+    assert run.steps == (expected or 60) and run.converged == (expected is not None)
+
+
+def test_least_squares_evaluation_needs_a_quadratic_and_solves_the_tau_max_value():
+    from selftrig_ros.core.errors import ConfigError
+    from selftrig_ros.core.problem import build_tau_max, load_problem
+
+    problem = load_problem("tradeoff")
+    tau_max = build_tau_max(problem)
+    approximator = {"kind": "quadratic_residual", "hidden": 8, "steps_per_fit": 2, "relative_scale": 2.0,
+                    "segments": [[1.0, 1.0]]}
+    config = TrainingConfig(batch_size=1024, max_steps=10, evaluation_steps=10, evaluation_fit="least_squares",
+                            probe_states=50, reference_points=((1.0, 1.0),), reference_spread=0.0,
+                            sampling_boxes=((0.6, 0.6, 0.6), (0.25, 1.5, 1.5), (0.15, 4.0, np.pi)),
+                            approximator=approximator)
+    origin = np.array([[0.0, 0.0, 0.0, 1.0, 1.0]])
+    values = [train_value_function(problem=problem, tau_max=tau_max, config=dataclasses.replace(config, max_steps=steps))
+              .approximator.predict(origin)[0] for steps in (5, 10)]
+    # Exact solves of the tau_max evaluation climb from V_lb = 0.30 toward that policy's
+    # Monte-Carlo value 2.245 +- 0.028 (docs/vi_tradeoff.md item 1), contracting by
+    # gamma^tau_max = 0.967 per step: 0.30 + 1.95 (1 - 0.967^k) is 0.62 and 0.90 after 5 and 10.
+    assert 0.45 < values[0] < values[1] < 1.2
+    with pytest.raises(ConfigError, match="quadratic_residual"):
+        train_value_function(problem=problem, tau_max=tau_max,
+                             config=dataclasses.replace(config, approximator={"kind": "mlp"}, max_steps=1))

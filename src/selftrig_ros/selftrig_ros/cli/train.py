@@ -21,7 +21,8 @@ def register(subparsers) -> None:
     parser.add_argument("--out", type=Path, default=None, help="output directory (default: the models directory)")
     parser.add_argument("--name", default=DEFAULT_NAME, help=f"file stem of the network and card (default: {DEFAULT_NAME})")
     parser.add_argument("--seed", type=SEED, default=None, help="seed (default: the training preset's, 0)")
-    parser.add_argument("--approximator", choices=("mlp", "rbf", "grid"), default="mlp")
+    parser.add_argument("--approximator", choices=("mlp", "rbf", "grid", "quadratic_residual"), default=None,
+                        help="approximator kind (default: the training preset's)")
     parser.add_argument("--max-steps", type=COUNT, default=None)
     parser.add_argument("--batch-size", type=COUNT, default=None)
     parser.add_argument("--quick", action="store_true", help="tiny budget for smoke tests (not converged)")
@@ -98,14 +99,14 @@ def run(args: argparse.Namespace) -> int:
     for key in ("max_steps", "batch_size", "seed"):
         if getattr(args, key) is not None:
             overrides.append(f"{key}={getattr(args, key)}")
-    if args.approximator != "mlp":
+    if args.approximator is not None:
         mapping["approximator"] = {"kind": args.approximator}
     config = training_config(mapping, overrides + list(args.train_set))
     bar = tqdm(total=config.max_steps, desc="value iteration", unit="step")
 
     def progress(step: int, change: float, loss: float) -> None:
         bar.update(step - bar.n)
-        bar.set_postfix(change=f"{change:.2f}", loss=f"{loss:.1f}")
+        bar.set_postfix(change=f"{change:.3g}", loss=f"{loss:.3g}")
 
     try:
         result = train_value_function(problem=problem, tau_max=tau_max, config=config,

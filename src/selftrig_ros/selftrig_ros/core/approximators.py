@@ -165,6 +165,29 @@ def _as_targets(targets: np.ndarray, count: int) -> np.ndarray:
 # Configuration
 # --------------------------------------------------------------------------------------------
 
+def _cost_range(value: Any) -> tuple[float, ...]:
+    """``sampling_cost_range`` as () or (S_lo, S_hi) with 0 < S_lo < S_hi finite, else ConfigError."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)) or len(value) not in (0, 2):
+        raise ConfigError(f"sampling_cost_range must be () or (S_lo, S_hi), got {value!r}")
+    if not value:
+        return ()
+    low = _finite_float("sampling_cost_range[0]", value[0], positive=True)
+    high = _finite_float("sampling_cost_range[1]", value[1], positive=True)
+    if not low < high:
+        raise ConfigError(f"sampling_cost_range needs S_lo < S_hi, got {value!r}")
+    return (low, high)
+
+
+def _log_cost_inputs(cost: np.ndarray, cost_range: tuple[float, ...]) -> np.ndarray:
+    """log S of a sampling-cost column (N,) mapped affinely onto [-1, 1] over ``cost_range`` (clipped);
+    InvalidInputError naming the row of a cost that is not > 0."""
+    if not (cost > 0).all():
+        row = int(np.flatnonzero(~(cost > 0))[0])
+        raise InvalidInputError(f"sampling cost must be > 0, got {cost[row]!r} at row {row}")
+    log_low, log_high = (math.log(v) for v in cost_range)
+    return np.clip((2.0 * np.log(cost) - log_low - log_high) / (log_high - log_low), -1.0, 1.0)
+
+
 def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise ConfigTypeError(f"{name} must be an integer, got {value!r}")
@@ -224,14 +247,7 @@ class MLPSettings:
     log S mapped affinely onto [-1, 1]."""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "sampling_cost_range", tuple(self.sampling_cost_range))
-        if self.sampling_cost_range:
-            if len(self.sampling_cost_range) != 2:
-                raise ConfigError(f"sampling_cost_range must be () or (S_lo, S_hi), got {self.sampling_cost_range!r}")
-            low = _finite_float("sampling_cost_range[0]", self.sampling_cost_range[0], positive=True)
-            high = _finite_float("sampling_cost_range[1]", self.sampling_cost_range[1], positive=True)
-            if not low < high:
-                raise ConfigError(f"sampling_cost_range needs S_lo < S_hi, got {self.sampling_cost_range!r}")
+        object.__setattr__(self, "sampling_cost_range", _cost_range(self.sampling_cost_range))
         _positive_int("hidden", self.hidden)
         _finite_float("lr", self.lr, positive=True)
         _positive_int("steps_per_fit", self.steps_per_fit)
@@ -319,6 +335,12 @@ class QuadraticResidualSettings:
     :meth:`QuadraticResidualApproximator.fit_step`. ``relative_scale`` [cost units] > 0 weights
     each row's squared error by 1 / max(|target| / relative_scale, 1)^2 (errors count relative to
     the target beyond it, so the far field does not dominate the fit); 0 = plain mean squared error.
+    ``segments`` () = one quadratic for every reference; otherwise (v_r [m/s], w_r [rad/s])
+    points, one quadratic each, and every row uses the one of the point nearest its (v_r, w_r)
+    (distance normalised by the domain's reference box). Within a Bellman backup w_hat does not
+    change, so the values at two references far apart are two separate problems: the far field of
+    each segment the robot is sent is its own bowl, while the residual network (which sees v_r,
+    w_r) is shared.
     """
 
     hidden: int = 64
@@ -329,9 +351,29 @@ class QuadraticResidualSettings:
     lr: float = 3e-3
     steps_per_fit: int = 100
     relative_scale: float = 0.0
+    segments: tuple = ()
+    sampling_cost_range: tuple = ()
+    """() = a value for one sampling cost (features (N, 5)); (S_lo, S_hi) = conditioned on S:
+    features (N, 6), the sixth column S. The residual network gets log S mapped onto [-1, 1] as a
+    sixth input, and each segment's quadratic is interpolated linearly in log S between
+    ``cost_knots`` log-uniform knots (one quadratic per knot; a convex combination of positive
+    semi-definite bowls is one)."""
+    cost_knots: int = 5
 
     def __post_init__(self) -> None:
         _positive_int("hidden", self.hidden)
+        object.__setattr__(self, "sampling_cost_range", _cost_range(self.sampling_cost_range))
+        _positive_int("cost_knots", self.cost_knots, 2 if self.sampling_cost_range else 1)
+        if isinstance(self.segments, (str, bytes)) or not isinstance(self.segments, (list, tuple)):
+            raise ConfigError(f"segments must be a list of (v_r, w_r) pairs, got {self.segments!r}")
+        points = []
+        for point in self.segments:
+            if isinstance(point, (str, bytes)) or not isinstance(point, (list, tuple)) or len(point) != 2:
+                raise ConfigError(f"segments must be (v_r, w_r) pairs, got {point!r}")
+            points.append(tuple(_finite_float("segments entry", value) for value in point))
+        if len(set(points)) != len(points):
+            raise ConfigError(f"segments must be distinct, got {self.segments!r}")
+        object.__setattr__(self, "segments", tuple(points))
         _finite_float("window_radius", self.window_radius, positive=True)
         _finite_float("window_heading", self.window_heading, positive=True)
         if self.window_heading > math.pi:
@@ -355,8 +397,10 @@ def _settings_from_config(cls: type, kind: str, options: Mapping[str, Any]):
 
 
 def _config_dict(kind: str, settings, domain: Domain) -> dict[str, Any]:
-    body = {key: list(value) if isinstance(value, tuple) else value
-            for key, value in dataclasses.asdict(settings).items()}
+    def listed(value: Any) -> Any:  # tuples (nested ones too) as the lists a JSON card reads back
+        return [listed(item) for item in value] if isinstance(value, tuple) else value
+
+    body = {key: listed(value) for key, value in dataclasses.asdict(settings).items()}
     return {"kind": kind, **body, "domain": _domain_dict(domain)}
 
 
@@ -458,9 +502,6 @@ class MLPApproximator(_TorchParameters):
         self._normaliser = _Normaliser(domain, settings.position_scale)
         hidden = settings.hidden
         self.width = _WIDTH + (1 if settings.sampling_cost_range else 0)
-        if settings.sampling_cost_range:
-            log_low, log_high = (math.log(v) for v in settings.sampling_cost_range)
-            self._log_cost_centre, self._log_cost_half = 0.5 * (log_low + log_high), 0.5 * (log_high - log_low)
 
         def uniform(shape: tuple[int, ...], fan_in: int) -> torch.Tensor:
             # torch.nn.Linear's default initialisation, drawn from the injected generator.
@@ -491,12 +532,8 @@ class MLPApproximator(_TorchParameters):
         if self.width == _WIDTH:
             return self._normaliser.normalise(features)
         array = as_batch(features, self.width, "features (x1, x2, x3, v_r, w_r, sampling cost)")
-        cost = array[:, _WIDTH]
-        if not (cost > 0).all():
-            row = int(np.flatnonzero(~(cost > 0))[0])
-            raise InvalidInputError(f"sampling cost must be > 0, got {cost[row]!r} at row {row}")
-        z_cost = (np.log(cost) - self._log_cost_centre) / self._log_cost_half
-        return np.column_stack([self._normaliser.normalise(array[:, :_WIDTH]), np.clip(z_cost, -1.0, 1.0)])
+        z_cost = _log_cost_inputs(array[:, _WIDTH], self.settings.sampling_cost_range)
+        return np.column_stack([self._normaliser.normalise(array[:, :_WIDTH]), z_cost])
 
     def predict(self, features: np.ndarray) -> np.ndarray:
         """Values at ``features`` (N, 5) (or (N, 6) when conditioned on S) -> (N,) float64, cost units."""
@@ -756,15 +793,17 @@ class QuadraticResidualApproximator(_TorchParameters):
     d^2 = (x1^2 + x2^2) / rho^2 + 2 (1 - cos x3) / rho3^2 (rho = ``window_radius`` [m],
     rho3 = ``window_heading`` [rad]): a C^2 window that is exactly zero for d >= 1, so there the
     value *is* the quadratic. The residual's inputs are z = (x1 / rho, x2 / rho,
-    sin x3 / sin(min(rho3, pi / 2)), v_r, w_r normalised onto [-1, 1] by the domain).
+    sin x3 / sin(min(rho3, pi / 2)), v_r, w_r normalised onto [-1, 1] by the domain, and with
+    ``sampling_cost_range`` log S normalised onto [-1, 1]).
 
-    The quadratic does not depend on the reference (v_r, w_r): the architecture is meant for
-    one segment, or references near one (docs/vi_tradeoff.md item 8 trains it at w_hat = (1, 1)).
+    (c, b, L) are per segment (``segments``: the quadratic of the nearest one; without segments
+    one quadratic serves every reference) and, conditioned on S, per cost knot: the quadratic at
+    S is the hat-function interpolation in log S of the two neighbouring knots' quadratics.
     Feature rows are clipped to the domain box first, like every approximator here.
 
     Training: :meth:`fit_step` takes ``steps_per_fit`` full-batch Adam steps on all parameters
     (moments persist across calls and are copied by :meth:`clone`, not saved by
-    :meth:`state_dict`); :meth:`fit_quadratic` solves for the quadratic alone by weighted
+    :meth:`state_dict`); :meth:`fit_quadratic` solves for the quadratics alone by weighted
     least squares (a warm start, e.g. from a policy evaluation), leaving the residual unchanged.
     float64 throughout; ``predict`` runs in numpy on views of the torch parameters.
     """
@@ -775,6 +814,7 @@ class QuadraticResidualApproximator(_TorchParameters):
         self.settings = settings
         self.domain = domain
         self._centre, self._half = _domain_box(domain)
+        self.width = _WIDTH + (1 if settings.sampling_cost_range else 0)
         hidden = settings.hidden
         self._heading_input = 1.0 / math.sin(min(settings.window_heading, 0.5 * math.pi))
 
@@ -782,12 +822,16 @@ class QuadraticResidualApproximator(_TorchParameters):
             bound = 1.0 / math.sqrt(fan_in)
             return torch.empty(shape, dtype=torch.float64).uniform_(-bound, bound, generator=generator)
 
+        segments = max(1, len(settings.segments))
+        knots = settings.cost_knots if settings.sampling_cost_range else 1
+        self._segments = (np.asarray(settings.segments, dtype=np.float64).reshape(-1, 2) - self._centre[3:]) / self._half[3:]
+        self._knots = np.linspace(-1.0, 1.0, knots)
         self._params = {
-            "quadratic.constant": torch.full((1,), float(settings.initial_value), dtype=torch.float64),
-            "quadratic.linear": torch.zeros(_QUADRATIC_WIDTH, dtype=torch.float64),
-            "quadratic.cholesky": torch.eye(_QUADRATIC_WIDTH, dtype=torch.float64),
-            "residual.hidden.weight": uniform((hidden, _WIDTH), _WIDTH),
-            "residual.hidden.bias": uniform((hidden,), _WIDTH),
+            "quadratic.constant": torch.full((segments, knots), float(settings.initial_value), dtype=torch.float64),
+            "quadratic.linear": torch.zeros((segments, knots, _QUADRATIC_WIDTH), dtype=torch.float64),
+            "quadratic.cholesky": torch.eye(_QUADRATIC_WIDTH, dtype=torch.float64).repeat(segments, knots, 1, 1),
+            "residual.hidden.weight": uniform((hidden, self.width), self.width),
+            "residual.hidden.bias": uniform((hidden,), self.width),
             # Zero output weights: the initial function is the quadratic, the window adds nothing.
             "residual.output.weight": torch.zeros((1, hidden), dtype=torch.float64),
             "residual.output.bias": torch.zeros((1,), dtype=torch.float64),
@@ -800,39 +844,58 @@ class QuadraticResidualApproximator(_TorchParameters):
 
     # -- shared pieces ---------------------------------------------------------------------
     def _clipped(self, features: np.ndarray) -> np.ndarray:
-        array = as_batch(features, _WIDTH, "features")
-        return np.minimum(np.maximum(array, self._centre - self._half), self._centre + self._half)
+        """Rows (N, width) with (x, w_hat) clipped to the domain box; the cost column is checked by _terms."""
+        name = "features" if self.width == _WIDTH else "features (x1, x2, x3, v_r, w_r, sampling cost)"
+        array = as_batch(features, self.width, name).copy()
+        array[:, :_WIDTH] = np.minimum(np.maximum(array[:, :_WIDTH], self._centre - self._half), self._centre + self._half)
+        return array
 
-    def _window_and_inputs(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Window g (N,) and residual inputs z (N, 5) of clipped rows."""
+    def _terms(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Of clipped rows: window g (N,), residual inputs z (N, width), phi (N, 4), segment (N,),
+        knot weights h (N, knots) (rows summing to 1)."""
         rho, rho3 = self.settings.window_radius, self.settings.window_heading
         d2 = (x[:, 0] ** 2 + x[:, 1] ** 2) / rho ** 2 + 2.0 * (1.0 - np.cos(x[:, 2])) / rho3 ** 2
         window = np.maximum(1.0 - d2, 0.0) ** 3
         z = np.empty_like(x)
         z[:, :2] = x[:, :2] / rho
         z[:, 2] = np.sin(x[:, 2]) * self._heading_input
-        z[:, 3:] = (x[:, 3:] - self._centre[3:]) / self._half[3:]
-        return window, z
+        z[:, 3:_WIDTH] = (x[:, 3:_WIDTH] - self._centre[3:]) / self._half[3:]
+        if self.width == _WIDTH:
+            weights = np.ones((x.shape[0], 1))
+        else:
+            z[:, _WIDTH] = _log_cost_inputs(x[:, _WIDTH], self.settings.sampling_cost_range)
+            spacing = self._knots[1] - self._knots[0]
+            weights = np.maximum(1.0 - np.abs(z[:, _WIDTH, None] - self._knots[None]) / spacing, 0.0)
+        return window, z, quadratic_features(x), self.segment_of(x), weights
+
+    def segment_of(self, features: np.ndarray) -> np.ndarray:
+        """Index (N,) of the quadratic each clipped row uses: its nearest segment (all 0 without segments)."""
+        if self._segments.shape[0] == 0:
+            return np.zeros(features.shape[0], dtype=np.int64)
+        z = (features[:, 3:_WIDTH] - self._centre[3:]) / self._half[3:]
+        return np.argmin(((z[:, None, :] - self._segments[None]) ** 2).sum(axis=2), axis=1)
 
     def quadratic(self, features: np.ndarray) -> np.ndarray:
-        """The quadratic part alone at ``features`` (N, 5) -> (N,), cost units (the value beyond the window)."""
-        return self._quadratic(quadratic_features(self._clipped(features)))
+        """The quadratic part alone at ``features`` (N, width) -> (N,), cost units (the value beyond the window)."""
+        _window, _z, phi, segment, weights = self._terms(self._clipped(features))
+        return self._quadratic(phi, segment, weights)
 
-    def _quadratic(self, phi: np.ndarray) -> np.ndarray:
+    def _quadratic(self, phi: np.ndarray, segment: np.ndarray, weights: np.ndarray) -> np.ndarray:
         v = self._views
-        factor = np.tril(v["quadratic.cholesky"])
-        return v["quadratic.constant"][0] + phi @ v["quadratic.linear"] + np.sum((phi @ factor) ** 2, axis=1)
+        factor = np.tril(v["quadratic.cholesky"])[segment]  # (N, knots, 4, 4)
+        per_knot = (v["quadratic.constant"][segment] + np.einsum("ni,nki->nk", phi, v["quadratic.linear"][segment])
+                    + np.sum(np.einsum("ni,nkij->nkj", phi, factor) ** 2, axis=2))
+        return np.sum(weights * per_knot, axis=1)
 
     def predict(self, features: np.ndarray) -> np.ndarray:
-        """Values at ``features`` (N, 5) -> (N,) float64, cost units."""
+        """Values at ``features`` (N, width) -> (N,) float64, cost units."""
         x = self._clipped(features)
         out = np.empty(x.shape[0])
         v = self._views
         for start in range(0, x.shape[0], _PREDICT_CHUNK):
-            rows = x[start:start + _PREDICT_CHUNK]
-            window, z = self._window_and_inputs(rows)
+            window, z, phi, segment, weights = self._terms(x[start:start + _PREDICT_CHUNK])
             raw = np.tanh(z @ v["residual.hidden.weight"].T + v["residual.hidden.bias"]) @ v["residual.output.weight"][0]
-            out[start:start + _PREDICT_CHUNK] = (self._quadratic(quadratic_features(rows))
+            out[start:start + _PREDICT_CHUNK] = (self._quadratic(phi, segment, weights)
                                                  + window * self.settings.residual_scale
                                                  * (raw + v["residual.output.bias"][0]))
         return out
@@ -853,8 +916,7 @@ class QuadraticResidualApproximator(_TorchParameters):
         """
         x = self._clipped(features)
         target_array = _as_targets(targets, x.shape[0])
-        window, z = (torch.from_numpy(a) for a in self._window_and_inputs(x))
-        phi = torch.from_numpy(quadratic_features(x))
+        window, z, phi, segment, knot_weights = (torch.from_numpy(a) for a in self._terms(x))
         target = torch.from_numpy(target_array)
         weights = torch.from_numpy(self._weights(target_array))
         p = self._params
@@ -862,8 +924,10 @@ class QuadraticResidualApproximator(_TorchParameters):
         loss_before = math.nan
         for step in range(self.settings.steps_per_fit):
             self._optimizer.zero_grad(set_to_none=True)
-            quadratic = (p["quadratic.constant"][0] + phi @ p["quadratic.linear"]
-                         + ((phi @ torch.tril(p["quadratic.cholesky"])) ** 2).sum(dim=1))
+            factor = torch.tril(p["quadratic.cholesky"])[segment]
+            per_knot = (p["quadratic.constant"][segment] + torch.einsum("ni,nki->nk", phi, p["quadratic.linear"][segment])
+                        + (torch.einsum("ni,nkij->nkj", phi, factor) ** 2).sum(dim=2))
+            quadratic = (knot_weights * per_knot).sum(dim=1)
             hidden = torch.tanh(torch.addmm(p["residual.hidden.bias"], z, p["residual.hidden.weight"].T))
             raw = torch.addmm(p["residual.output.bias"], hidden, p["residual.output.weight"].T)[:, 0]
             loss = torch.mean(weights * (quadratic + window * scale * raw - target) ** 2)
@@ -874,24 +938,31 @@ class QuadraticResidualApproximator(_TorchParameters):
         return loss_before
 
     def fit_quadratic(self, features: np.ndarray, targets: np.ndarray) -> float:
-        """Set (c, b, L) to the weighted least-squares quadratic of ``targets`` minus the residual.
+        """Set (c, b, L) to the weighted least-squares quadratics of ``targets`` minus the residual.
 
-        The symmetric matrix of the fit is projected onto the positive semi-definite cone
-        (eigenvalues floored at 1e-9) before its Cholesky factor is stored.
+        Each segment's quadratics are fitted to its own rows (one linear solve over all its cost
+        knots: the knot weights multiply the design); a segment without rows, and a knot no row
+        weights, keep theirs. Each fitted symmetric matrix is projected onto the positive
+        semi-definite cone (eigenvalues floored at 1e-9) before its Cholesky factor is stored.
 
         Parameters
         ----------
-        features : (N, 5) rows; targets : (N,) cost units. N must be at least 15 (the unknowns).
+        features : (N, width) rows; targets : (N,) cost units. Every segment with rows needs at
+            least 15 per cost knot (the unknowns).
 
         Returns
         -------
         float
-            Smallest eigenvalue of the fitted matrix before the projection (< 0: it was active).
+            Smallest eigenvalue of the fitted matrices before the projection (< 0: it was active).
         """
         x = self._clipped(features)
         target_array = _as_targets(targets, x.shape[0])
-        if x.shape[0] < 15:
-            raise ShapeError(f"fit_quadratic needs at least 15 rows (the unknowns), got {x.shape[0]}")
+        _window, _z, phi, segment, knot_weights = self._terms(x)
+        knots = self._knots.shape[0]
+        counts = np.bincount(segment, minlength=self._params["quadratic.constant"].shape[0])
+        if (counts[counts > 0] < 15 * knots).any():
+            raise ShapeError(f"fit_quadratic needs at least {15 * knots} rows (the unknowns) per segment, "
+                             f"got {counts.tolist()}")
         with torch.no_grad():
             saved = {key: tensor.clone() for key, tensor in self._params.items() if key.startswith("quadratic")}
             for key in saved:
@@ -899,22 +970,28 @@ class QuadraticResidualApproximator(_TorchParameters):
             residual = self.predict(x)  # the quadratic is zero now
             for key, tensor in saved.items():
                 self._params[key].copy_(tensor)
-        phi = quadratic_features(x)
         first, second = _TRIANGLE
         products = phi[:, first] * phi[:, second] * np.where(first == second, 1.0, 2.0)
-        design = np.column_stack([np.ones(x.shape[0]), phi, products])
+        base = np.column_stack([np.ones(x.shape[0]), phi, products])  # (N, 15)
+        design = (knot_weights[:, :, None] * base[:, None, :]).reshape(x.shape[0], -1)
         root = np.sqrt(self._weights(target_array))
-        solution = np.linalg.lstsq(design * root[:, None], (target_array - residual) * root, rcond=None)[0]
-        matrix = np.zeros((_QUADRATIC_WIDTH, _QUADRATIC_WIDTH))
-        matrix[_TRIANGLE] = solution[1 + _QUADRATIC_WIDTH:]
-        matrix = matrix + np.triu(matrix, 1).T
-        eigenvalues, vectors = np.linalg.eigh(matrix)
-        factor = np.linalg.cholesky((vectors * np.maximum(eigenvalues, 1e-9)) @ vectors.T)
-        with torch.no_grad():
-            self._params["quadratic.constant"][0] = solution[0]
-            self._params["quadratic.linear"].copy_(torch.from_numpy(solution[1:1 + _QUADRATIC_WIDTH]))
-            self._params["quadratic.cholesky"].copy_(torch.from_numpy(factor))
-        return float(eigenvalues.min())
+        smallest = math.inf
+        for index in np.flatnonzero(counts):
+            rows = segment == index
+            solution = np.linalg.lstsq(design[rows] * root[rows, None], (target_array[rows] - residual[rows]) * root[rows],
+                                       rcond=None)[0].reshape(knots, -1)
+            for knot in np.flatnonzero(knot_weights[rows].sum(axis=0) > 0):
+                matrix = np.zeros((_QUADRATIC_WIDTH, _QUADRATIC_WIDTH))
+                matrix[_TRIANGLE] = solution[knot, 1 + _QUADRATIC_WIDTH:]
+                matrix = matrix + np.triu(matrix, 1).T
+                eigenvalues, vectors = np.linalg.eigh(matrix)
+                factor = np.linalg.cholesky((vectors * np.maximum(eigenvalues, 1e-9)) @ vectors.T)
+                with torch.no_grad():
+                    self._params["quadratic.constant"][index, knot] = solution[knot, 0]
+                    self._params["quadratic.linear"][index, knot] = torch.from_numpy(solution[knot, 1:1 + _QUADRATIC_WIDTH])
+                    self._params["quadratic.cholesky"][index, knot] = torch.from_numpy(factor)
+                smallest = min(smallest, float(eigenvalues.min()))
+        return smallest
 
     # -- protocol plumbing -----------------------------------------------------------------
     def config(self) -> dict:

@@ -30,6 +30,25 @@ from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.validation import as_batch
 
 BASELINES = ("sampling_lower_bound", "none")
+STOPPING_RULES = ("value_change", "greedy_intervals")
+EVALUATION_FITS = ("fit_step", "least_squares")
+
+
+def _sampling_boxes(boxes: Any) -> tuple[tuple[float, float, float], ...]:
+    """``sampling_boxes`` as float triples, or ConfigError naming the bad entry."""
+    if isinstance(boxes, (str, bytes)) or not isinstance(boxes, (list, tuple)):
+        raise ConfigError(f"sampling_boxes must be a list of (share, x_half_width, heading_half_width), got {boxes!r}")
+    checked = []
+    for box in boxes:
+        try:
+            share, half_width, heading = (float(v) for v in box)
+        except (TypeError, ValueError):
+            raise ConfigError(f"sampling_boxes entry {box!r} must be (share, x_half_width, heading_half_width)") from None
+        if not (share > 0 and half_width > 0 and 0 < heading <= math.pi and math.isfinite(share + half_width)):
+            raise ConfigError(f"sampling_boxes entry {box!r} needs share > 0, x_half_width > 0 and "
+                              f"heading_half_width in (0, pi]")
+        checked.append((share, half_width, heading))
+    return tuple(checked)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -42,12 +61,30 @@ class TrainingConfig:
     """States x' drawn per value-iteration step."""
     max_steps: int = 3000
     """Give up (and report non-convergence) after this many steps."""
+    stopping: str = "value_change"
+    """The stopping rule. "value_change" (paper, Remark 4): the sup-norm change of V over the probe
+    set stays below ``epsilon`` on ``patience`` consecutive steps. "greedy_intervals": every
+    ``check_every`` steps the greedy tau / tau_max is computed on the probe set, and the run stops
+    when its p10, p50 and p90 have each moved by less than ``interval_tolerance`` since the last
+    check on ``patience`` consecutive checks. Where Q is flat in tau (the tradeoff preset), V can
+    still drift slowly by more than any useful epsilon while the decisions it makes have settled,
+    and the decisions are what the controller uses."""
     epsilon: float = 1.0
     """Stopping threshold on the sup-norm change over the probe set (paper: 1)."""
     patience: int = 10
-    """Consecutive steps below epsilon needed to stop (paper: N = 10)."""
+    """Consecutive steps (value_change) or checks (greedy_intervals) below the threshold needed to stop (paper: N = 10)."""
+    interval_tolerance: float = 0.01
+    """Threshold of the greedy_intervals rule on the change of each tau / tau_max percentile."""
+    check_every: int = 25
+    """Steps between two checks of the greedy_intervals rule."""
     probe_states: int = 1000
     """Size of the fixed probe set of the stopping rule and the final Bellman residual."""
+    sampling_boxes: tuple = ()
+    """() = the two-part mixture of ``near_fraction``, ``near_half_width`` and ``near_heading``.
+    Otherwise (share, x_half_width [m], heading_half_width [rad]) boxes: each state is drawn
+    uniformly in one of them (chosen with probability share / sum of shares), |x1|, |x2| <=
+    min(x_half_width, the domain's), |x3| <= heading_half_width (<= pi). Nested boxes concentrate
+    the batch where the closed loop lives while the outer ones anchor the far field."""
     near_fraction: float = 0.9
     """Share of each batch drawn near the origin."""
     near_half_width: float = 5.0
@@ -107,6 +144,11 @@ class TrainingConfig:
     the minimum's bias toward under-estimated successors accumulates). 0 = start at V_lb plus
     the network's initialisation, as the paper does. The step-size schedule restarts when value
     iteration begins; the stopping rule applies to value iteration only."""
+    evaluation_fit: str = "fit_step"
+    """How the evaluation steps fit their targets: "fit_step" (the approximator's own step, like
+    every other step) or "least_squares" (approximators with a quadratic part, kind
+    quadratic_residual: its exact weighted least-squares solve, ``fit_quadratic``; the evaluation
+    of a policy is then one linear solve per batch instead of a slow descent)."""
     """Write a resumable checkpoint every this many steps (when a path is given)."""
     approximator: dict = field(default_factory=lambda: {"kind": "mlp", "output_offset": 0.0, "output_scale": 100.0,
                                                         "position_scale": 2.0, "lr": 1e-3, "steps_per_fit": 5})
@@ -129,7 +171,7 @@ class TrainingConfig:
 
     def __post_init__(self) -> None:
         for name in ("batch_size", "max_steps", "patience", "probe_states", "properties_every", "checkpoint_every",
-                     "fits_per_step"):
+                     "fits_per_step", "check_every"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
@@ -150,6 +192,13 @@ class TrainingConfig:
                               "target is valued at; use one")
         if not isinstance(self.evaluation_steps, int) or self.evaluation_steps < 0:
             raise ConfigError(f"evaluation_steps must be an integer >= 0, got {self.evaluation_steps!r}")
+        if self.stopping not in STOPPING_RULES:
+            raise ConfigError(f"stopping must be one of {', '.join(STOPPING_RULES)}, got {self.stopping!r}")
+        if not (isinstance(self.interval_tolerance, (int, float)) and 0 < self.interval_tolerance < 1):
+            raise ConfigError(f"interval_tolerance must lie in (0, 1), got {self.interval_tolerance!r}")
+        if self.evaluation_fit not in EVALUATION_FITS:
+            raise ConfigError(f"evaluation_fit must be one of {', '.join(EVALUATION_FITS)}, got {self.evaluation_fit!r}")
+        object.__setattr__(self, "sampling_boxes", _sampling_boxes(self.sampling_boxes))
         if not self.step_decay > 0:
             raise ConfigError(f"step_decay must be > 0, got {self.step_decay!r}")
         if self.baseline not in BASELINES:
@@ -227,6 +276,25 @@ class _BaselinedValue:
     are saved; the model card records the baseline)."""
 
     inner: ValueApproximator
+    _width: int = 5
+    _feature_name = "features"
+
+    def _floor(self, features: np.ndarray) -> np.ndarray:
+        """The baseline at validated rows (N, width)."""
+        raise NotImplementedError
+
+    def fit_step(self, features: np.ndarray, targets: np.ndarray) -> float:
+        features = as_batch(features, self._width, self._feature_name)
+        return self.inner.fit_step(features, np.asarray(targets, dtype=np.float64) - self._floor(features))
+
+    def fit_quadratic(self, features: np.ndarray, targets: np.ndarray) -> float:
+        """The inner approximator's least-squares solve on the excess (kind quadratic_residual only)."""
+        features = as_batch(features, self._width, self._feature_name)
+        solve = getattr(self.inner, "fit_quadratic", None)
+        if solve is None:
+            raise ConfigError(f"evaluation_fit least_squares needs an approximator with a quadratic part "
+                              f"(kind quadratic_residual), not {self.inner.kind!r}")
+        return solve(features, np.asarray(targets, dtype=np.float64) - self._floor(features))
 
     def state_dict(self):
         return self.inner.state_dict()
@@ -255,10 +323,8 @@ class LowerBoundedValue(_BaselinedValue):
         self.kind = inner.kind
         self.predict = FlooredValue(inner.predict, problem=problem, tau_max=tau_max)
 
-    def fit_step(self, features: np.ndarray, targets: np.ndarray) -> float:
-        features = as_batch(features, 5, "features")
-        excess = np.asarray(targets, dtype=np.float64) - self.predict.lower_bound(features[:, 3:])
-        return self.inner.fit_step(features, excess)
+    def _floor(self, features: np.ndarray) -> np.ndarray:
+        return self.predict.lower_bound(features[:, 3:])
 
     def clone(self) -> "LowerBoundedValue":
         return LowerBoundedValue(self.inner.clone(), problem=self.predict.problem, tau_max=self.predict.tau_max)
@@ -275,6 +341,9 @@ class SamplingCostConditionedValue(_BaselinedValue):
     another S in the trained range (the controller's runtime ``sampling_cost``);
     :meth:`fit_step` and :meth:`predict_conditioned` take (N, 6) rows whose last column is S.
     """
+
+    _width = 6
+    _feature_name = "features (x1, x2, x3, v_r, w_r, sampling cost)"
 
     def __init__(self, inner: ValueApproximator, *, problem: ProblemConfig, tau_max) -> None:
         low, high = inner.settings.sampling_cost_range  # type: ignore[attr-defined]
@@ -302,12 +371,8 @@ class SamplingCostConditionedValue(_BaselinedValue):
 
     def predict_conditioned(self, features: np.ndarray) -> np.ndarray:
         """V at rows (N, 6) = (x1, x2, x3, v_r, w_r, S)."""
-        features = as_batch(features, 6, "features (x1, x2, x3, v_r, w_r, sampling cost)")
+        features = as_batch(features, 6, self._feature_name)
         return self._floor(features) + self.inner.predict(features)
-
-    def fit_step(self, features: np.ndarray, targets: np.ndarray) -> float:
-        features = as_batch(features, 6, "features (x1, x2, x3, v_r, w_r, sampling cost)")
-        return self.inner.fit_step(features, np.asarray(targets, dtype=np.float64) - self._floor(features))
 
     def clone(self) -> "SamplingCostConditionedValue":
         return SamplingCostConditionedValue(self.inner.clone(), problem=self.problem, tau_max=self.predict.tau_max)
@@ -354,6 +419,13 @@ class TrainingResult:
 def sample_states(rng: np.random.Generator, count: int, problem: ProblemConfig, config: TrainingConfig) -> np.ndarray:
     """Features (count, 5) = (x1, x2, x3, v_r, w_r) from the training distribution."""
     domain = problem.domain
+    if config.sampling_boxes:
+        boxes = np.asarray(config.sampling_boxes)
+        part = rng.choice(boxes.shape[0], size=count, p=boxes[:, 0] / boxes[:, 0].sum())
+        half = np.minimum(boxes[part, 1], domain.x_half_width)
+        x12 = rng.uniform(-1.0, 1.0, (count, 2)) * half[:, None]
+        x3 = rng.uniform(-1.0, 1.0, count) * boxes[part, 2]
+        return np.column_stack([x12, x3, _sample_references(rng, count, domain, config)])
     near = rng.random(count) < config.near_fraction
     half = np.where(near, min(config.near_half_width, domain.x_half_width), domain.x_half_width)
     x12 = rng.uniform(-1.0, 1.0, (count, 2)) * half[:, None]
@@ -361,6 +433,11 @@ def sample_states(rng: np.random.Generator, count: int, problem: ProblemConfig, 
         x3 = rng.uniform(-math.pi, math.pi, count)
     else:
         x3 = rng.uniform(-1.0, 1.0, count) * np.where(near, config.near_heading, math.pi)
+    return np.column_stack([x12, x3, _sample_references(rng, count, domain, config)])
+
+
+def _sample_references(rng: np.random.Generator, count: int, domain, config: TrainingConfig) -> np.ndarray:
+    """(count, 2) references w_hat = (v_r, w_r) of the training distribution."""
     if config.reference_points:
         points = np.asarray(config.reference_points, dtype=np.float64)[rng.integers(0, len(config.reference_points), count)]
         offsets = rng.uniform(-config.reference_spread, config.reference_spread, (count, 2))
@@ -369,7 +446,7 @@ def sample_states(rng: np.random.Generator, count: int, problem: ProblemConfig, 
     else:
         v_r = rng.uniform(*domain.v_r_range, count)
         w_r = rng.uniform(*domain.w_r_range, count)
-    return np.column_stack([x12, x3, v_r, w_r])
+    return np.column_stack([v_r, w_r])
 
 
 def bellman_targets(operator: BellmanOperator, features: np.ndarray, value: ValueApproximator):
@@ -478,7 +555,8 @@ def train_value_function(
     probe = with_sampling_costs(rng, sample_states(rng, config.probe_states, problem, config),
                                 config.sampling_cost_range, config.cost_groups)
     predict = value.predict_conditioned if conditioned else value.predict
-    state = {"step": 0, "below": 0, "elapsed": 0.0, "history": {"change": [], "loss": []}, "properties": []}
+    state = {"step": 0, "below": 0, "elapsed": 0.0, "history": {"change": [], "loss": [], "intervals": []},
+             "properties": []}
     if resume:
         if checkpoint is None or not checkpoint.exists():
             raise ModelFileError(f"cannot resume: no checkpoint at {checkpoint}")
@@ -510,20 +588,32 @@ def train_value_function(
             twin.set_step_scale(1.0 / (1.0 + schedule_step / config.step_decay))
             for _ in range(config.fits_per_step):
                 twin.fit_step(twin_features, twin_targets)
+        solving = evaluating and config.evaluation_fit == "least_squares"
         # The Desired Properties probe single-S networks (5 features) only.
-        measure = not conditioned and (state["step"] + 1) % config.properties_every == 0
+        measure = not conditioned and not solving and (state["step"] + 1) % config.properties_every == 0
         value.set_step_scale(1.0 / (1.0 + schedule_step / config.step_decay))
         before = value.clone() if measure else None
-        loss = value.fit_step(features, targets)
-        for _ in range(config.fits_per_step - 1):
-            value.fit_step(features, targets)
+        if solving:
+            loss = float(np.mean((predict(features) - targets) ** 2))
+            value.fit_quadratic(features, targets)
+        else:
+            loss = value.fit_step(features, targets)
+            for _ in range(config.fits_per_step - 1):
+                value.fit_step(features, targets)
         if measure:
             state["properties"].append(desired_properties(before, value, features[0], float(targets[0]),
                                                           domain=problem.domain, rng=rng))
         current = predict(probe)
         change = float(np.max(np.abs(current - previous)))
         previous = current
-        state["below"] = state["below"] + 1 if change < config.epsilon and not evaluating else 0
+        if config.stopping == "value_change":
+            state["below"] = state["below"] + 1 if change < config.epsilon and not evaluating else 0
+        elif not evaluating and (schedule_step + 1) % config.check_every == 0:
+            percentiles = np.percentile(backups(probe, value)[1], [10, 50, 90])
+            checks = state["history"]["intervals"]
+            moved = np.max(np.abs(percentiles - np.asarray(checks[-1][1:]))) if checks else math.inf
+            checks.append([state["step"] + 1, *(float(v) for v in percentiles)])
+            state["below"] = state["below"] + 1 if moved < config.interval_tolerance else 0
         state["step"] += 1
         state["history"]["change"].append(change)
         state["history"]["loss"].append(float(loss))
