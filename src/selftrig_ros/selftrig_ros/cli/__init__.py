@@ -12,7 +12,13 @@ import importlib
 import os
 import sys
 
-from selftrig_ros.core.errors import SelftrigError
+# One OpenBLAS thread unless the user asks for more, set before numpy loads (it reads the variable
+# once). Its worker threads busy-wait between BLAS calls: two `selftrig train` runs side by side
+# each kept a second thread at 30-47% of a core (top) and ran at 7.4 s per step; with one thread
+# each, 3.0-3.7 s. Torch is limited separately (core.models.limit_torch_threads).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from selftrig_ros.core.errors import SelftrigError  # noqa: E402
 
 # subcommand name -> module under selftrig_ros.cli (one line per subcommand).
 SUBCOMMANDS: dict[str, str] = {

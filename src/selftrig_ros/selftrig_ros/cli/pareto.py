@@ -20,7 +20,7 @@ from pathlib import Path
 from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
 from selftrig_ros.core.errors import ConfigError
 
-DEFAULT_MODEL = "value_net_s.pt"
+DEFAULT_MODEL = "value_net_tradeoff_s.pt"
 """The sampling-cost conditioned network in the models directory (core.paths.default_models_dir)."""
 
 

@@ -880,12 +880,24 @@ class QuadraticResidualApproximator(_TorchParameters):
         _window, _z, phi, segment, weights = self._terms(self._clipped(features))
         return self._quadratic(phi, segment, weights)
 
+    def _segment_rows(self, segment: np.ndarray):
+        """(segment index, row selector) pairs: a slice for a single quadratic, masks otherwise."""
+        if self._params["quadratic.constant"].shape[0] == 1:
+            return [(0, slice(None))]
+        return [(index, segment == index) for index in np.unique(segment)]
+
     def _quadratic(self, phi: np.ndarray, segment: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        # One matrix product per (segment, knot) instead of gathering a factor per row: predict
+        # runs on every successor of a Bellman backup (hundreds of thousands of rows).
         v = self._views
-        factor = np.tril(v["quadratic.cholesky"])[segment]  # (N, knots, 4, 4)
-        per_knot = (v["quadratic.constant"][segment] + np.einsum("ni,nki->nk", phi, v["quadratic.linear"][segment])
-                    + np.sum(np.einsum("ni,nkij->nkj", phi, factor) ** 2, axis=2))
-        return np.sum(weights * per_knot, axis=1)
+        out = np.zeros(phi.shape[0])
+        for index, rows in self._segment_rows(segment):
+            block = phi[rows]
+            for knot in range(self._knots.shape[0]):
+                value = (v["quadratic.constant"][index, knot] + block @ v["quadratic.linear"][index, knot]
+                         + np.sum((block @ np.tril(v["quadratic.cholesky"][index, knot])) ** 2, axis=1))
+                out[rows] += weights[rows, knot] * value
+        return out
 
     def predict(self, features: np.ndarray) -> np.ndarray:
         """Values at ``features`` (N, width) -> (N,) float64, cost units."""
@@ -894,10 +906,11 @@ class QuadraticResidualApproximator(_TorchParameters):
         v = self._views
         for start in range(0, x.shape[0], _PREDICT_CHUNK):
             window, z, phi, segment, weights = self._terms(x[start:start + _PREDICT_CHUNK])
-            raw = np.tanh(z @ v["residual.hidden.weight"].T + v["residual.hidden.bias"]) @ v["residual.output.weight"][0]
-            out[start:start + _PREDICT_CHUNK] = (self._quadratic(phi, segment, weights)
-                                                 + window * self.settings.residual_scale
-                                                 * (raw + v["residual.output.bias"][0]))
+            block = self._quadratic(phi, segment, weights)
+            inside = np.flatnonzero(window > 0)  # beyond the window the value is the quadratic exactly
+            raw = np.tanh(z[inside] @ v["residual.hidden.weight"].T + v["residual.hidden.bias"]) @ v["residual.output.weight"][0]
+            block[inside] += window[inside] * self.settings.residual_scale * (raw + v["residual.output.bias"][0])
+            out[start:start + _PREDICT_CHUNK] = block
         return out
 
     def _weights(self, targets: np.ndarray) -> np.ndarray:
@@ -916,7 +929,10 @@ class QuadraticResidualApproximator(_TorchParameters):
         """
         x = self._clipped(features)
         target_array = _as_targets(targets, x.shape[0])
-        window, z, phi, segment, knot_weights = (torch.from_numpy(a) for a in self._terms(x))
+        window, z, phi, segment, knot_weights = self._terms(x)
+        groups = [(index, torch.from_numpy(np.arange(x.shape[0])[rows]))
+                  for index, rows in self._segment_rows(segment)]
+        window, z, phi, knot_weights = (torch.from_numpy(a) for a in (window, z, phi, knot_weights))
         target = torch.from_numpy(target_array)
         weights = torch.from_numpy(self._weights(target_array))
         p = self._params
@@ -924,10 +940,13 @@ class QuadraticResidualApproximator(_TorchParameters):
         loss_before = math.nan
         for step in range(self.settings.steps_per_fit):
             self._optimizer.zero_grad(set_to_none=True)
-            factor = torch.tril(p["quadratic.cholesky"])[segment]
-            per_knot = (p["quadratic.constant"][segment] + torch.einsum("ni,nki->nk", phi, p["quadratic.linear"][segment])
-                        + (torch.einsum("ni,nkij->nkj", phi, factor) ** 2).sum(dim=2))
-            quadratic = (knot_weights * per_knot).sum(dim=1)
+            quadratic = torch.zeros(x.shape[0], dtype=torch.float64)
+            for index, rows in groups:
+                block = phi[rows]
+                for knot in range(self._knots.shape[0]):
+                    value = (p["quadratic.constant"][index, knot] + block @ p["quadratic.linear"][index, knot]
+                             + ((block @ torch.tril(p["quadratic.cholesky"][index, knot])) ** 2).sum(dim=1))
+                    quadratic = quadratic.index_add(0, rows, knot_weights[rows, knot] * value)
             hidden = torch.tanh(torch.addmm(p["residual.hidden.bias"], z, p["residual.hidden.weight"].T))
             raw = torch.addmm(p["residual.output.bias"], hidden, p["residual.output.weight"].T)[:, 0]
             loss = torch.mean(weights * (quadratic + window * scale * raw - target) ** 2)

@@ -65,8 +65,9 @@ class TrainingConfig:
     """The stopping rule. "value_change" (paper, Remark 4): the sup-norm change of V over the probe
     set stays below ``epsilon`` on ``patience`` consecutive steps. "greedy_intervals": every
     ``check_every`` steps the greedy tau / tau_max is computed on the probe set, and the run stops
-    when its p10, p50 and p90 have each moved by less than ``interval_tolerance`` since the last
-    check on ``patience`` consecutive checks. Where Q is flat in tau (the tradeoff preset), V can
+    when its p10, p50 and p90 (of each sampling cost's states, for a network conditioned on S)
+    have each moved by less than ``interval_tolerance`` since the last check on ``patience``
+    consecutive checks. Where Q is flat in tau (the tradeoff preset), V can
     still drift slowly by more than any useful epsilon while the decisions it makes have settled,
     and the decisions are what the controller uses."""
     epsilon: float = 1.0
@@ -520,6 +521,15 @@ def with_sampling_costs(rng: np.random.Generator, features: np.ndarray, trained_
     return np.column_stack([features, costs[np.arange(features.shape[0]) * groups // features.shape[0]]])
 
 
+def _interval_percentiles(probe: np.ndarray, ratios: np.ndarray) -> np.ndarray:
+    """p10, p50, p90 of the greedy tau / tau_max on the probe set, flat (3 per sampling cost of a
+    conditioned probe set, in increasing S: the decisions at every S must settle, and pooled
+    percentiles of a mixture can sit still while one cost's decisions move)."""
+    if probe.shape[1] == 5:
+        return np.percentile(ratios, [10, 50, 90])
+    return np.concatenate([np.percentile(ratios[probe[:, 5] == cost], [10, 50, 90]) for cost in np.unique(probe[:, 5])])
+
+
 def _summarise_properties(records: list[dict]) -> dict:
     if not records:
         return {}
@@ -609,7 +619,7 @@ def train_value_function(
         if config.stopping == "value_change":
             state["below"] = state["below"] + 1 if change < config.epsilon and not evaluating else 0
         elif not evaluating and (schedule_step + 1) % config.check_every == 0:
-            percentiles = np.percentile(backups(probe, value)[1], [10, 50, 90])
+            percentiles = _interval_percentiles(probe, backups(probe, value)[1])
             checks = state["history"]["intervals"]
             moved = np.max(np.abs(percentiles - np.asarray(checks[-1][1:]))) if checks else math.inf
             checks.append([state["step"] + 1, *(float(v) for v in percentiles)])
