@@ -531,3 +531,33 @@ def test_a_conditioned_quadratic_residual_trains_inside_value_iteration_and_bind
     state = np.array([[0.0, 0.5, 0.0, 1.0, 1.0]])
     cheap, dear = (value.with_sampling_cost(cost).predict(state)[0] for cost in (1e-3, 1e3))
     assert np.isfinite(cheap) and dear > cheap  # the floor S / (1 - gamma^tau_max) alone grows with S
+
+
+def test_reference_slopes_follow_a_bowl_that_moves_with_the_reference():
+    """Coefficients affine in d = w_hat - segment: the least-squares warm start takes c's and b's
+    slopes (the matrix's slope is in the solve, so they are unbiased), and fit_step learns the
+    factor's slope."""
+    rng = np.random.default_rng(9)
+    features = _small_box_features(rng, 3000)
+    offsets = rng.uniform(-0.3, 0.3, (3000, 2))
+    features[:, 3:] = [1.0, 1.0] + offsets
+    phi = np.column_stack([features[:, 0], features[:, 1], np.sin(features[:, 2]), 1.0 - np.cos(features[:, 2])])
+    matrix = np.diag([1.0, 1.5, 0.6, 0.4]) + 0.2
+    moving = 0.8 + offsets @ [0.5, -1.0] + phi @ [0.1, 0.0, 0.2, 0.0] + offsets[:, 0] * phi[:, 1]
+    target = moving + np.einsum("ni,ij,nj->n", phi, matrix, phi)
+    fixed = _quadratic_residual(segments=[[1.0, 1.0]])
+    fixed.fit_quadratic(features, target)
+    sloped = _quadratic_residual(segments=[[1.0, 1.0]], reference_slopes=True)
+    sloped.fit_quadratic(features, target)
+    assert np.abs(fixed.predict(features) - target).max() > 0.2  # a bowl fixed per segment cannot follow
+    np.testing.assert_allclose(sloped.predict(features), target, rtol=1e-7, atol=1e-7)
+    # A curvature that moves with the reference: the factor's slope is learned by fit_step.
+    bowl = matrix[None] + offsets[:, 0, None, None] * np.diag([0.5, -0.3, 0.2, 0.1])
+    curved = moving + np.einsum("ni,nij,nj->n", phi, bowl, phi)
+    sloped = _quadratic_residual(segments=[[1.0, 1.0]], reference_slopes=True, steps_per_fit=300, lr=1e-2)
+    sloped.fit_quadratic(features, curved)
+    before = np.sqrt(np.mean((sloped.predict(features) - curved) ** 2))
+    sloped.fit_step(features, curved)
+    after = np.sqrt(np.mean((sloped.predict(features) - curved) ** 2))
+    assert after < 0.5 * before, (before, after)
+    assert float(sloped.state_dict()["quadratic.cholesky_slope"].abs().max()) > 1e-3

@@ -2,7 +2,8 @@
 # greedy rule is protected against "transmit again at once" by a margin of S (0.7% of V), so the
 # value has to be accurate to well below S where the closed loop lives (|x| <~ 0.2 m):
 # - approximator quadratic_residual: a positive semi-definite quadratic per case-study segment
-#   (the far field, a bowl that cannot flatten) plus a tanh network inside a 1.2 m / 1.2 rad window;
+#   (the far field, a bowl that cannot flatten), its coefficients affine in the reference's offset
+#   from the segment, plus a tanh network inside a 1.2 m / 1.2 rad window;
 # - 150 steps of fitted evaluation of the tau_max policy first, each an exact least-squares solve
 #   of the quadratics (V^0 = V_tau_max >= V*, value iteration then starts from above);
 # - fitted value iteration on batches concentrated where the loop lives (70% within 0.4 m /
@@ -35,6 +36,7 @@ approximator:
   lr: 0.003
   steps_per_fit: 100
   segments: [[1.0, 1.0], [0.6, 0.15], [2.0, 2.0]]
+  reference_slopes: true
 bellman:
   tau_grid: 10
   refine_starts: 1

@@ -340,7 +340,12 @@ class QuadraticResidualSettings:
     (distance normalised by the domain's reference box). Within a Bellman backup w_hat does not
     change, so the values at two references far apart are two separate problems: the far field of
     each segment the robot is sent is its own bowl, while the residual network (which sees v_r,
-    w_r) is shared.
+    w_r) is shared. ``reference_slopes`` makes each quadratic's coefficients affine in the
+    reference's offset from its segment point, d = (v_r - v_k, w_r - w_k) [m/s, rad/s]:
+    c + c_d'd, b + B_d d, L + d_v L_v + d_w L_w. The transmitted reference is the segment's
+    nominal value plus disturbance and sensor noise (+-0.3 in the case study), and tau_max, the
+    floor and the bowl's curvature all move with it; a quadratic fixed per segment fits the
+    average far field and leaves the window's edge to a residual that vanishes there.
     """
 
     hidden: int = 64
@@ -352,6 +357,7 @@ class QuadraticResidualSettings:
     steps_per_fit: int = 100
     relative_scale: float = 0.0
     segments: tuple = ()
+    reference_slopes: bool = False
     sampling_cost_range: tuple = ()
     """() = a value for one sampling cost (features (N, 5)); (S_lo, S_hi) = conditioned on S:
     features (N, 6), the sixth column S. The residual network gets log S mapped onto [-1, 1] as a
@@ -374,6 +380,8 @@ class QuadraticResidualSettings:
         if len(set(points)) != len(points):
             raise ConfigError(f"segments must be distinct, got {self.segments!r}")
         object.__setattr__(self, "segments", tuple(points))
+        if not isinstance(self.reference_slopes, bool):
+            raise ConfigError(f"reference_slopes must be true or false, got {self.reference_slopes!r}")
         _finite_float("window_radius", self.window_radius, positive=True)
         _finite_float("window_heading", self.window_heading, positive=True)
         if self.window_heading > math.pi:
@@ -824,12 +832,20 @@ class QuadraticResidualApproximator(_TorchParameters):
 
         segments = max(1, len(settings.segments))
         knots = settings.cost_knots if settings.sampling_cost_range else 1
-        self._segments = (np.asarray(settings.segments, dtype=np.float64).reshape(-1, 2) - self._centre[3:]) / self._half[3:]
+        points = np.asarray(settings.segments, dtype=np.float64).reshape(-1, 2)
+        self._segments = (points - self._centre[3:]) / self._half[3:]
+        # Where each quadratic's reference offset d is measured from (the domain's centre without segments).
+        self._origins = points if points.shape[0] else self._centre[None, 3:].copy()
         self._knots = np.linspace(-1.0, 1.0, knots)
+        width = _QUADRATIC_WIDTH
         self._params = {
             "quadratic.constant": torch.full((segments, knots), float(settings.initial_value), dtype=torch.float64),
-            "quadratic.linear": torch.zeros((segments, knots, _QUADRATIC_WIDTH), dtype=torch.float64),
-            "quadratic.cholesky": torch.eye(_QUADRATIC_WIDTH, dtype=torch.float64).repeat(segments, knots, 1, 1),
+            "quadratic.linear": torch.zeros((segments, knots, width), dtype=torch.float64),
+            "quadratic.cholesky": torch.eye(width, dtype=torch.float64).repeat(segments, knots, 1, 1),
+            **({"quadratic.constant_slope": torch.zeros((segments, knots, 2), dtype=torch.float64),
+                "quadratic.linear_slope": torch.zeros((segments, knots, 2, width), dtype=torch.float64),
+                "quadratic.cholesky_slope": torch.zeros((segments, knots, 2, width, width), dtype=torch.float64)}
+               if settings.reference_slopes else {}),
             "residual.hidden.weight": uniform((hidden, self.width), self.width),
             "residual.hidden.bias": uniform((hidden,), self.width),
             # Zero output weights: the initial function is the quadratic, the window adds nothing.
@@ -868,6 +884,10 @@ class QuadraticResidualApproximator(_TorchParameters):
             weights = np.maximum(1.0 - np.abs(z[:, _WIDTH, None] - self._knots[None]) / spacing, 0.0)
         return window, z, quadratic_features(x), self.segment_of(x), weights
 
+    def _offsets(self, x: np.ndarray, segment: np.ndarray) -> np.ndarray:
+        """Reference offsets d (N, 2) of clipped rows from their quadratic's segment point."""
+        return x[:, 3:_WIDTH] - self._origins[segment]
+
     def segment_of(self, features: np.ndarray) -> np.ndarray:
         """Index (N,) of the quadratic each clipped row uses: its nearest segment (all 0 without segments)."""
         if self._segments.shape[0] == 0:
@@ -877,8 +897,9 @@ class QuadraticResidualApproximator(_TorchParameters):
 
     def quadratic(self, features: np.ndarray) -> np.ndarray:
         """The quadratic part alone at ``features`` (N, width) -> (N,), cost units (the value beyond the window)."""
-        _window, _z, phi, segment, weights = self._terms(self._clipped(features))
-        return self._quadratic(phi, segment, weights)
+        x = self._clipped(features)
+        _window, _z, phi, segment, weights = self._terms(x)
+        return self._quadratic(phi, segment, weights, self._offsets(x, segment))
 
     def _segment_rows(self, segment: np.ndarray):
         """(segment index, row selector) pairs: a slice for a single quadratic, masks otherwise."""
@@ -886,17 +907,34 @@ class QuadraticResidualApproximator(_TorchParameters):
             return [(0, slice(None))]
         return [(index, segment == index) for index in np.unique(segment)]
 
-    def _quadratic(self, phi: np.ndarray, segment: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    def _quadratic(self, phi, segment, weights, offsets, *, p=None):
+        """The quadratic part (N,) of rows with features phi (N, 4), their segment (N,), knot
+        weights (N, knots) and reference offsets (N, 2): numpy on the parameter views, or torch
+        (differentiable) when ``p`` holds the parameter tensors and the arrays are tensors."""
         # One matrix product per (segment, knot) instead of gathering a factor per row: predict
         # runs on every successor of a Bellman backup (hundreds of thousands of rows).
-        v = self._views
-        out = np.zeros(phi.shape[0])
-        for index, rows in self._segment_rows(segment):
+        numpy = p is None
+        p = self._views if numpy else p
+        tril = np.tril if numpy else torch.tril
+        slopes = self.settings.reference_slopes
+        out = np.zeros(phi.shape[0]) if numpy else torch.zeros(phi.shape[0], dtype=torch.float64)
+        for index, rows in (self._segment_rows(segment) if numpy else segment):
             block = phi[rows]
+            d = offsets[rows] if slopes else None
             for knot in range(self._knots.shape[0]):
-                value = (v["quadratic.constant"][index, knot] + block @ v["quadratic.linear"][index, knot]
-                         + np.sum((block @ np.tril(v["quadratic.cholesky"][index, knot])) ** 2, axis=1))
-                out[rows] += weights[rows, knot] * value
+                constant = p["quadratic.constant"][index, knot]
+                linear = block @ p["quadratic.linear"][index, knot]
+                image = block @ tril(p["quadratic.cholesky"][index, knot])
+                if slopes:
+                    constant = constant + d @ p["quadratic.constant_slope"][index, knot]
+                    linear = linear + ((block @ p["quadratic.linear_slope"][index, knot].T) * d).sum(1)
+                    for axis in range(2):
+                        image = image + d[:, axis:axis + 1] * (block @ tril(p["quadratic.cholesky_slope"][index, knot, axis]))
+                value = weights[rows, knot] * (constant + linear + (image ** 2).sum(1))
+                if numpy:
+                    out[rows] += value
+                else:
+                    out = out.index_add(0, rows, value)
         return out
 
     def predict(self, features: np.ndarray) -> np.ndarray:
@@ -905,8 +943,9 @@ class QuadraticResidualApproximator(_TorchParameters):
         out = np.empty(x.shape[0])
         v = self._views
         for start in range(0, x.shape[0], _PREDICT_CHUNK):
-            window, z, phi, segment, weights = self._terms(x[start:start + _PREDICT_CHUNK])
-            block = self._quadratic(phi, segment, weights)
+            rows = x[start:start + _PREDICT_CHUNK]
+            window, z, phi, segment, weights = self._terms(rows)
+            block = self._quadratic(phi, segment, weights, self._offsets(rows, segment))
             inside = np.flatnonzero(window > 0)  # beyond the window the value is the quadratic exactly
             raw = np.tanh(z[inside] @ v["residual.hidden.weight"].T + v["residual.hidden.bias"]) @ v["residual.output.weight"][0]
             block[inside] += window[inside] * self.settings.residual_scale * (raw + v["residual.output.bias"][0])
@@ -932,6 +971,7 @@ class QuadraticResidualApproximator(_TorchParameters):
         window, z, phi, segment, knot_weights = self._terms(x)
         groups = [(index, torch.from_numpy(np.arange(x.shape[0])[rows]))
                   for index, rows in self._segment_rows(segment)]
+        offsets = torch.from_numpy(self._offsets(x, segment))
         window, z, phi, knot_weights = (torch.from_numpy(a) for a in (window, z, phi, knot_weights))
         target = torch.from_numpy(target_array)
         weights = torch.from_numpy(self._weights(target_array))
@@ -940,13 +980,7 @@ class QuadraticResidualApproximator(_TorchParameters):
         loss_before = math.nan
         for step in range(self.settings.steps_per_fit):
             self._optimizer.zero_grad(set_to_none=True)
-            quadratic = torch.zeros(x.shape[0], dtype=torch.float64)
-            for index, rows in groups:
-                block = phi[rows]
-                for knot in range(self._knots.shape[0]):
-                    value = (p["quadratic.constant"][index, knot] + block @ p["quadratic.linear"][index, knot]
-                             + ((block @ torch.tril(p["quadratic.cholesky"][index, knot])) ** 2).sum(dim=1))
-                    quadratic = quadratic.index_add(0, rows, knot_weights[rows, knot] * value)
+            quadratic = self._quadratic(phi, groups, knot_weights, offsets, p=p)
             hidden = torch.tanh(torch.addmm(p["residual.hidden.bias"], z, p["residual.hidden.weight"].T))
             raw = torch.addmm(p["residual.output.bias"], hidden, p["residual.output.weight"].T)[:, 0]
             loss = torch.mean(weights * (quadratic + window * scale * raw - target) ** 2)
@@ -962,12 +996,14 @@ class QuadraticResidualApproximator(_TorchParameters):
         Each segment's quadratics are fitted to its own rows (one linear solve over all its cost
         knots: the knot weights multiply the design); a segment without rows, and a knot no row
         weights, keep theirs. Each fitted symmetric matrix is projected onto the positive
-        semi-definite cone (eigenvalues floored at 1e-9) before its Cholesky factor is stored.
+        semi-definite cone (eigenvalues floored at 1e-9) before its Cholesky factor is stored. With ``reference_slopes`` the unknowns are affine in the
+        reference offset d; c and b take their fitted slopes exactly, L the first-order change of
+        the Cholesky factor under the fitted matrix slope (exact to first order in d).
 
         Parameters
         ----------
         features : (N, width) rows; targets : (N,) cost units. Every segment with rows needs at
-            least 15 per cost knot (the unknowns).
+            least 15 per cost knot (the unknowns; the solve needs 45 per knot with slopes).
 
         Returns
         -------
@@ -992,25 +1028,42 @@ class QuadraticResidualApproximator(_TorchParameters):
         first, second = _TRIANGLE
         products = phi[:, first] * phi[:, second] * np.where(first == second, 1.0, 2.0)
         base = np.column_stack([np.ones(x.shape[0]), phi, products])  # (N, 15)
+        if self.settings.reference_slopes:  # coefficients affine in the offset d: base, base d_v, base d_w
+            offsets = self._offsets(x, segment)
+            base = np.column_stack([base, base * offsets[:, :1], base * offsets[:, 1:]])
         design = (knot_weights[:, :, None] * base[:, None, :]).reshape(x.shape[0], -1)
         root = np.sqrt(self._weights(target_array))
         smallest = math.inf
+        parts = 3 if self.settings.reference_slopes else 1
         for index in np.flatnonzero(counts):
             rows = segment == index
             solution = np.linalg.lstsq(design[rows] * root[rows, None], (target_array[rows] - residual[rows]) * root[rows],
-                                       rcond=None)[0].reshape(knots, -1)
+                                       rcond=None)[0].reshape(knots, parts, -1)
             for knot in np.flatnonzero(knot_weights[rows].sum(axis=0) > 0):
-                matrix = np.zeros((_QUADRATIC_WIDTH, _QUADRATIC_WIDTH))
-                matrix[_TRIANGLE] = solution[knot, 1 + _QUADRATIC_WIDTH:]
-                matrix = matrix + np.triu(matrix, 1).T
+                coefficients = [self._coefficients(part) for part in solution[knot]]
+                (constant, linear, matrix), slopes = coefficients[0], coefficients[1:]
                 eigenvalues, vectors = np.linalg.eigh(matrix)
                 factor = np.linalg.cholesky((vectors * np.maximum(eigenvalues, 1e-9)) @ vectors.T)
-                with torch.no_grad():
-                    self._params["quadratic.constant"][index, knot] = solution[knot, 0]
-                    self._params["quadratic.linear"][index, knot] = torch.from_numpy(solution[knot, 1:1 + _QUADRATIC_WIDTH])
-                    self._params["quadratic.cholesky"][index, knot] = torch.from_numpy(factor)
                 smallest = min(smallest, float(eigenvalues.min()))
+                with torch.no_grad():
+                    self._params["quadratic.constant"][index, knot] = constant
+                    self._params["quadratic.linear"][index, knot] = torch.from_numpy(linear)
+                    self._params["quadratic.cholesky"][index, knot] = torch.from_numpy(factor)
+                    for axis, (slope_constant, slope_linear, _slope_matrix) in enumerate(slopes):
+                        self._params["quadratic.constant_slope"][index, knot, axis] = slope_constant
+                        self._params["quadratic.linear_slope"][index, knot, axis] = torch.from_numpy(slope_linear)
+                        # The factor's own slope is left to fit_step: the first-order change of a
+                        # Cholesky factor, L Phi(L^-1 dM L^-T), blows up where the fitted bowl is
+                        # nearly flat in a direction (measured: values of 1e15 within 30 solves).
+                        self._params["quadratic.cholesky_slope"][index, knot, axis] = 0.0
         return smallest
+
+    @staticmethod
+    def _coefficients(part: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """(c, b (4,), symmetric M (4, 4)) of 15 least-squares unknowns (1, phi, upper triangle of M)."""
+        matrix = np.zeros((_QUADRATIC_WIDTH, _QUADRATIC_WIDTH))
+        matrix[_TRIANGLE] = part[1 + _QUADRATIC_WIDTH:]
+        return float(part[0]), part[1:1 + _QUADRATIC_WIDTH].copy(), matrix + np.triu(matrix, 1).T
 
     # -- protocol plumbing -----------------------------------------------------------------
     def config(self) -> dict:
