@@ -315,7 +315,7 @@ def test_desired_properties_rejects_bad_point():
 
 
 def test_position_warp_round_trips_and_spends_resolution_near_the_origin():
-    from selftrig_ros.core.approximators import _Normaliser
+    from selftrig_ros.core.approximators.base import _Normaliser
 
     domain = Domain()
     warped = _Normaliser(domain, position_scale=2.0)

@@ -1,0 +1,106 @@
+"""Value-function approximation architectures behind one small protocol (paper Sec. III-D).
+
+The paper advocates no architecture; the user picks one by configuration:
+
+``"mlp"``
+    The paper's multilayer perceptron: 5 -> ``hidden`` (tanh) -> 1, trained online by a few Adam
+    steps per batch (Remark 3). An *expansion* approximator: an update changes it everywhere.
+``"rbf"``
+    Normalised Gaussian radial-basis network: centres on a regular grid in the normalised box,
+    widths tied to the spacing, kernels truncated so every update is local; weights fitted by
+    normalised LMS (Kaczmarz sweeps over the batch).
+``"grid"``
+    Multilinear interpolation on a regular grid: a local averager in Gordon's sense (a
+    *contraction* approximator); an update moves node values toward the interpolation-weighted
+    average of the targets.
+``"quadratic_residual"``
+    A quadratic form in (x1, x2, sin x3, 1 - cos x3) plus a small tanh MLP multiplied by a
+    compactly supported window around the origin: outside the window the value is exactly the
+    quadratic (the far field cannot drift by extrapolation), inside it the network resolves the
+    bowl where the closed loop lives (docs/vi_tradeoff.md, item 8).
+
+Features are rows ``(x1, x2, x3, v_r, w_r)`` (see :data:`FEATURES`). Every approximator maps
+them into the normalised box [-1, 1]^5 of a :class:`~selftrig_ros.core.config.Domain` (x1, x2 by
+``x_half_width``, x3 by pi, v_r and w_r affinely over their ranges) and clips outside states to
+the box; callers that must count such states use :func:`clip_features`.
+
+:func:`desired_properties` measures the paper's Desired Properties (i)-(iii) for one update.
+
+The package: :mod:`.base` (the protocol, normalisation, settings and parameter plumbing),
+:mod:`.mlp`, :mod:`.local` (rbf, grid), :mod:`.quadratic_residual`, :mod:`.properties`; the
+factory :func:`make_approximator` is here.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import numpy as np
+
+from selftrig_ros.core.approximators.base import (FEATURES, ValueApproximator, _settings_from_config, _torch_generator,
+                                                  clip_features)
+from selftrig_ros.core.approximators.local import GridApproximator, GridSettings, RBFApproximator, RBFSettings
+from selftrig_ros.core.approximators.mlp import MLPApproximator, MLPSettings
+from selftrig_ros.core.approximators.properties import desired_properties
+from selftrig_ros.core.approximators.quadratic_residual import (QuadraticResidualApproximator,
+                                                                QuadraticResidualSettings, quadratic_features)
+from selftrig_ros.core.config import Domain, from_mapping
+from selftrig_ros.core.errors import ConfigError, ConfigTypeError
+
+__all__ = ["FEATURES", "ValueApproximator", "clip_features", "desired_properties", "make_approximator",
+           "quadratic_features", "MLPSettings", "MLPApproximator", "RBFSettings", "RBFApproximator", "GridSettings",
+           "GridApproximator", "QuadraticResidualSettings", "QuadraticResidualApproximator"]
+
+
+# --------------------------------------------------------------------------------------------
+# Factory
+# --------------------------------------------------------------------------------------------
+
+_KINDS = {"mlp": MLPSettings, "rbf": RBFSettings, "grid": GridSettings,
+          "quadratic_residual": QuadraticResidualSettings}
+
+
+def make_approximator(config: Mapping, *, domain: Domain, rng: np.random.Generator) -> ValueApproximator:
+    """Build an approximator from ``{"kind": "mlp" | "rbf" | "grid" | "quadratic_residual", ...}``.
+
+    Parameters
+    ----------
+    config : mapping
+        ``kind`` plus the keys of :class:`MLPSettings`, :class:`RBFSettings`,
+        :class:`GridSettings` or :class:`QuadraticResidualSettings` (missing keys take their
+        defaults). A ``domain`` entry, as written
+        by ``config()``, is accepted when it equals ``domain``.
+    domain : Domain
+        Normalisation box of the features.
+    rng : numpy.random.Generator
+        Seeds the MLP's (and the quadratic-residual network's hidden layer's) initialisation
+        (one draw); the local architectures start at
+        ``initial_value`` and draw nothing.
+
+    Raises
+    ------
+    ConfigError
+        Unknown kind, unknown keys (named), invalid values, or a ``domain`` entry that differs.
+    ConfigTypeError
+        ``config`` is not a mapping or a value has the wrong type.
+    """
+    if not isinstance(config, Mapping):
+        raise ConfigTypeError(f"approximator configuration must be a mapping, got {type(config).__name__}")
+    if not isinstance(domain, Domain):
+        raise ConfigTypeError(f"domain must be a Domain, got {type(domain).__name__}")
+    options = dict(config)
+    kind = options.pop("kind", None)
+    if kind not in _KINDS:
+        raise ConfigError(f"approximator kind must be one of {', '.join(_KINDS)}, got {kind!r}")
+    if "domain" in options:
+        stated = from_mapping(Domain, options.pop("domain"))
+        if stated != domain:
+            raise ConfigError(f"approximator config domain {stated} differs from the given domain {domain}")
+    settings = _settings_from_config(_KINDS[kind], kind, options)
+    if kind == "mlp":
+        return MLPApproximator(settings, domain, _torch_generator(rng))
+    if kind == "quadratic_residual":
+        return QuadraticResidualApproximator(settings, domain, _torch_generator(rng))
+    return (RBFApproximator if kind == "rbf" else GridApproximator)(settings, domain)
+
+
