@@ -268,3 +268,38 @@ def test_least_squares_evaluation_needs_a_quadratic_and_solves_the_tau_max_value
     with pytest.raises(ConfigError, match="quadratic_residual"):
         train_value_function(problem=problem, tau_max=tau_max,
                              config=dataclasses.replace(config, approximator={"kind": "mlp"}, max_steps=1))
+
+
+def test_shipped_tradeoff_network_trades_where_the_loop_lives():
+    """models/value_net_tradeoff.pt (selftrig train --config tradeoff): near the origin, where the
+    closed loop spends its time (|x1|, |x2|, |x3| <= 0.2), its greedy interval is neither tau_min
+    (the failure of every earlier scheme, docs/vi_tradeoff.md items 4-7, 9) nor tau_max everywhere
+    (the paper preset's answer): the optimum's tau/tau_max there is 0.47-0.58 at (1, 1), 0.38-0.47
+    at (0.6, 0.15) and 0.65-1.00 at (2, 2) (README). Also for transmitted references off the
+    nominal segment.
+
+    Off the nominal reference it is weaker: at offsets of +-0.15 in both v_r and w_r up to 7% of
+    these states get tau_min, at the +-0.3 corners of the reference box up to 30% (measured on 60
+    states; docs/vi_tradeoff.md item 9), so the offsets are held to at most 10%."""
+    from selftrig_ros.core.paths import default_models_dir
+    from selftrig_ros.core.policies import AdpPolicy
+    from selftrig_ros.core.problem import build_tau_max, load_problem
+
+    problem = load_problem("tradeoff")
+    tau_max = build_tau_max(problem)
+    value, card = load_value_network(default_models_dir() / "value_net_tradeoff.pt", problem, tau_max)
+    assert card["training"]["approximator"]["kind"] == "quadratic_residual"
+    policy = AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value.predict)
+    rng = np.random.default_rng(0)
+    states = rng.uniform(-0.2, 0.2, (60, 3))
+    for segment, trades in (((1.0, 1.0), True), ((0.6, 0.15), True), ((2.0, 2.0), False)):
+        for offset in ((0.0, 0.0), (0.15, 0.15), (0.15, -0.15), (-0.15, 0.15), (-0.15, -0.15)):
+            w_hat = np.tile(np.add(segment, offset), (states.shape[0], 1))
+            tau, _q, bound = policy.intervals(states, w_hat)
+            ratio = tau / bound
+            if offset == (0.0, 0.0):
+                assert ratio.min() > 0.15, (segment, np.round(ratio, 2))
+            else:
+                assert np.mean(ratio < 0.15) <= 0.1, (segment, offset, np.round(ratio, 2))
+            if trades:
+                assert np.median(ratio) < 0.8, (segment, offset, np.round(ratio, 2))

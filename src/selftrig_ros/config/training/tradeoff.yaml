@@ -9,13 +9,16 @@
 # - fitted value iteration on batches concentrated where the loop lives (70% within 0.4 m /
 #   0.4 rad; what stops the downward drift of the fitted iteration, item 8), 100 Adam steps per
 #   batch, step lr / (1 + i / 150);
-# - stopped when the greedy intervals on the probe set have settled (their p10/50/90 move by
-#   less than 0.01 tau_max over 25 steps, 4 checks in a row), not on the value's change.
+# - the greedy-interval rule (p10/50/90 on the probe set moving by less than 0.01 tau_max over
+#   25 steps, 4 checks in a row) did not fire on this run; the budget of 400 steps (250 of value
+#   iteration) stops it. That budget is where one measured run was best, not a stopping rule: the
+#   fitted iteration still drifts (J at (1, 1) +4.3%, +1.3%, +12.4% after 150, 250, 350 steps of
+#   value iteration; docs/vi_tradeoff.md item 9).
 # References: the three case-study segments, each +- 0.3 (the reference disturbance plus the
 # sensor's w_hat noise).
 seed: 0
 batch_size: 4096
-max_steps: 700
+max_steps: 400
 probe_states: 1000
 stopping: greedy_intervals
 interval_tolerance: 0.01
