@@ -134,6 +134,14 @@ class _TensorProductApproximator:
         """Values at ``features`` (N, 5) -> (N,) float64, cost units."""
         return self._predict_normalised(self._normaliser.normalise(features))
 
+    def _batch(self, features: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(node indices, basis weights, validated targets, MSE before the update) of a batch."""
+        z = self._normaliser.normalise(features)
+        targets = _as_targets(targets, z.shape[0])
+        index, weight = self._basis(z)
+        values = np.einsum("nm,nm->n", self._coefficients.reshape(-1)[index], weight)
+        return index, weight, targets, float(np.mean((values - targets) ** 2))
+
     def _nlms_sweep(self, index: np.ndarray, weight: np.ndarray, targets: np.ndarray) -> None:
         """Normalised LMS, sample by sample in row order (a Kaczmarz sweep).
 
@@ -205,11 +213,7 @@ class RBFApproximator(_TensorProductApproximator):
         float
             Mean squared error on the batch before the sweep, in cost units squared.
         """
-        z = self._normaliser.normalise(features)
-        targets = _as_targets(targets, z.shape[0])
-        flat = self._coefficients.reshape(-1)
-        index, weight = self._basis(z)
-        loss_before = float(np.mean((np.einsum("nm,nm->n", flat[index], weight) - targets) ** 2))
+        index, weight, targets, loss_before = self._batch(features, targets)
         self._nlms_sweep(index, weight, targets)
         return loss_before
 
@@ -253,11 +257,8 @@ class GridApproximator(_TensorProductApproximator):
         float
             Mean squared error on the batch before the update, in cost units squared.
         """
-        z = self._normaliser.normalise(features)
-        targets = _as_targets(targets, z.shape[0])
+        index, weight, targets, loss_before = self._batch(features, targets)
         flat = self._coefficients.reshape(-1)
-        index, weight = self._basis(z)
-        loss_before = float(np.mean((np.einsum("nm,nm->n", flat[index], weight) - targets) ** 2))
         if self.settings.update == "nlms":
             self._nlms_sweep(index, weight, targets)
             return loss_before
