@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import torch
@@ -205,18 +206,19 @@ class QuadraticResidualApproximator(_TorchParameters):
         """The quadratic part alone at ``features`` (N, width) -> (N,), cost units (the value beyond the window)."""
         x = self._clipped(features)
         _window, _z, phi, segment, weights = self._terms(x)
-        return self._quadratic(phi, segment, weights, self._offsets(x, segment))
+        return self._quadratic(phi, self._segment_rows(segment), weights, self._offsets(x, segment))
 
-    def _segment_rows(self, segment: np.ndarray):
+    def _segment_rows(self, segment: np.ndarray) -> list[tuple[int, Any]]:
         """(segment index, row selector) pairs: a slice for a single quadratic, masks otherwise."""
         if self._params["quadratic.constant"].shape[0] == 1:
             return [(0, slice(None))]
         return [(index, segment == index) for index in np.unique(segment)]
 
-    def _quadratic(self, phi, segment, weights, offsets, *, p=None):
-        """The quadratic part (N,) of rows with features phi (N, 4), their segment (N,), knot
-        weights (N, knots) and reference offsets (N, 2): numpy on the parameter views, or torch
-        (differentiable) when ``p`` holds the parameter tensors and the arrays are tensors."""
+    def _quadratic(self, phi, groups, weights, offsets, *, p=None):
+        """The quadratic part (N,) of rows with features phi (N, 4), knot weights (N, knots) and
+        reference offsets (N, 2), each segment's rows given by ``groups`` ((segment, rows) pairs):
+        numpy on the parameter views, or torch (differentiable) when ``p`` holds the parameter
+        tensors, the arrays are tensors and the rows index tensors."""
         # One matrix product per (segment, knot) instead of gathering a factor per row: predict
         # runs on every successor of a Bellman backup (hundreds of thousands of rows).
         numpy = p is None
@@ -224,7 +226,7 @@ class QuadraticResidualApproximator(_TorchParameters):
         tril = np.tril if numpy else torch.tril
         slopes = self.settings.reference_slopes
         out = np.zeros(phi.shape[0]) if numpy else torch.zeros(phi.shape[0], dtype=torch.float64)
-        for index, rows in (self._segment_rows(segment) if numpy else segment):
+        for index, rows in groups:
             block = phi[rows]
             d = offsets[rows] if slopes else None
             for knot in range(self._knots.shape[0]):
@@ -251,7 +253,7 @@ class QuadraticResidualApproximator(_TorchParameters):
         for start in range(0, x.shape[0], _PREDICT_CHUNK):
             rows = x[start:start + _PREDICT_CHUNK]
             window, z, phi, segment, weights = self._terms(rows)
-            block = self._quadratic(phi, segment, weights, self._offsets(rows, segment))
+            block = self._quadratic(phi, self._segment_rows(segment), weights, self._offsets(rows, segment))
             inside = np.flatnonzero(window > 0)  # beyond the window the value is the quadratic exactly
             raw = np.tanh(z[inside] @ v["residual.hidden.weight"].T + v["residual.hidden.bias"]) @ v["residual.output.weight"][0]
             block[inside] += window[inside] * self.settings.residual_scale * (raw + v["residual.output.bias"][0])
