@@ -114,6 +114,7 @@ class TrainingConfig:
     properties_every: int = 50
     """Measure the Desired Properties (i)-(iii) every this many steps."""
     checkpoint_every: int = 100
+    """Write a resumable checkpoint every this many steps (when a path is given)."""
     fits_per_step: int = 1
     """``fit_step`` calls on each batch and its targets. 1 is the paper's online learning (Remark 3:
     one small update toward each backup). More make every step a fitted value iteration: the
@@ -150,7 +151,6 @@ class TrainingConfig:
     every other step) or "least_squares" (approximators with a quadratic part, kind
     quadratic_residual: its exact weighted least-squares solve, ``fit_quadratic``; the evaluation
     of a policy is then one linear solve per batch instead of a slow descent)."""
-    """Write a resumable checkpoint every this many steps (when a path is given)."""
     approximator: dict = field(default_factory=lambda: {"kind": "mlp", "output_offset": 0.0, "output_scale": 100.0,
                                                         "position_scale": 2.0, "lr": 1e-3, "steps_per_fit": 5})
     """Approximator configuration for make_approximator (with the baseline it learns the excess
