@@ -68,6 +68,7 @@ STOP_WITHIN_S = 1.0
 ALLOWANCE_S = 0.5
 DEADLINE_S = STOP_WITHIN_S + ALLOWANCE_S
 BAD_OUTPUT = ("Traceback", "Exception ignored", "Fatal Python error")
+LEFT_WITHOUT_TEARDOWN = "leaving without the DDS teardown"
 
 
 @dataclass
@@ -306,6 +307,12 @@ def test_graph_stops(tmp_path, state, kind):
     outcomes = stop_graph(tmp_path, state, kind)
     assert len(outcomes) == len(NODES)
     _assert_all_ok(outcomes)
+    if state == "lockstep":
+        # The suspended controller never acknowledges, so every node that writes to it leaves
+        # without the DDS teardown, which could block on it (nodes.runtime.shutdown). The others
+        # may too: their readers in those nodes were never told that they left.
+        left = {o.node for o in outcomes if LEFT_WITHOUT_TEARDOWN in (tmp_path / f"{o.node}.log").read_text()}
+        assert left >= {"reference_generator", "plant_sim", "particle_filter"}, left
 
 
 @pytest.mark.skipif(not os.environ.get("SELFTRIG_SOAK_CYCLES"), reason="soak loop: set SELFTRIG_SOAK_CYCLES=N")

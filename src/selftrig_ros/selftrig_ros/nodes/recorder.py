@@ -38,8 +38,8 @@ from selftrig_ros.core.errors import ConfigError, SelftrigError
 from selftrig_ros.nodes.diagnostics import Diagnostics
 from selftrig_ros.nodes.messages import topic_qos
 from selftrig_ros.nodes.readiness import Readiness
-from selftrig_ros.nodes.runtime import (EXECUTORS, init_without_signal_handlers, make_executor, relay_errors,
-                                       shutdown, spin_once, spin_until_stopped)
+from selftrig_ros.nodes.runtime import (EXECUTORS, exit_without_teardown, init_without_signal_handlers, make_executor,
+                                       relay_errors, shutdown, spin_once, spin_until_stopped)
 from selftrig_ros.topics import TOPICS, message_class, topic_spec, type_name_to_class_path
 
 NODE_NAME = "recorder"
@@ -199,15 +199,16 @@ class RecorderNode(Node):
             if sum(stats.messages for stats in self._writer.stats.values()) == written:
                 return
 
-    def close_bag(self) -> None:
-        """Close the bag (footer + metadata.yaml); safe to call more than once."""
+    def close_outputs(self) -> None:
+        """Close the bag (footer + metadata.yaml); safe to call more than once (nodes.runtime.shutdown
+        calls it before the DDS teardown, which it may leave out)."""
         writer, self._writer = self._writer, None
         if writer is not None:
             writer.close()
 
     def destroy_node(self) -> None:
         try:
-            self.close_bag()
+            self.close_outputs()
         finally:
             super().destroy_node()
 
@@ -237,7 +238,9 @@ def run(args: list[str] | None = None, *, parameter_overrides: Sequence[Paramete
         print(f"{NODE_NAME}: rejected: {exc}", file=sys.stderr)
         return 1
     finally:
-        shutdown(executor, node)
+        torn_down = shutdown(executor, node)
+    if not torn_down:
+        exit_without_teardown(0)
     return 0
 
 

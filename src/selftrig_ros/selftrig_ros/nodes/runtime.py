@@ -8,6 +8,7 @@ import gc
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from typing import Callable
@@ -224,9 +225,22 @@ def wait_for_all_acked(publishers, timeout: float, *, interruptible: bool = True
     return not pending
 
 
-def shutdown(executor, node) -> None:
+def shutdown(executor, node) -> bool:
     """Tear down in the order rclpy itself uses (its global executor, ros2/demos' composition
     demos): ``executor.shutdown()``, then the node, then the context; each step bounded.
+
+    First the node's readers get :data:`SHUTDOWN_ACK_LIMIT` to acknowledge what it sent, then
+    ``node.close_outputs()`` (when the node has one: the recorder's bag) runs. When a reader did
+    not acknowledge in time, the DDS teardown is left out and False is returned: the caller then
+    ends the process with :func:`exit_without_teardown`. A reader that does not acknowledge may
+    not be reading at all (a process suspended with SIGSTOP or Ctrl-Z), and Fast DDS's
+    shared-memory transport can then block a sender: when it (re)opens the port of a listener
+    that stopped answering it runs a health check of up to 1 s, holding the port's interprocess
+    mutex, and destroying an entity writes (rmw's graph update on ros_discovery_info). The
+    teardown took more than 3 s in three nodes at once beside a suspended controller (CI, the
+    lockstep state of tests/test_shutdown.py; stacks in Node.destroy_node). Left out, the DDS
+    participant's shared-memory files are removed by the next participant that finds them
+    orphaned, and the other participants drop it when its lease runs out.
 
     ``executor.shutdown()`` destroys the executor's guard conditions (its wake-up and its SIGINT
     guard condition) and drops its suspended callback generator. Without it they were left to
@@ -240,8 +254,17 @@ def shutdown(executor, node) -> None:
     global _interrupt_startup
     _interrupt_startup = False
     context = executor.context if executor is not None else rclpy.utilities.get_default_context()
+    acknowledged = True
     if node is not None and context.ok():
-        wait_for_all_acked(list(node.publishers), SHUTDOWN_ACK_LIMIT, interruptible=False)
+        acknowledged = wait_for_all_acked(list(node.publishers), SHUTDOWN_ACK_LIMIT, interruptible=False)
+    close_outputs = getattr(node, "close_outputs", None)
+    if close_outputs is not None:
+        close_outputs()
+    if not acknowledged:
+        node.get_logger().warning(
+            f"a reader did not acknowledge within {SHUTDOWN_ACK_LIMIT} s (not reading: a suspended "
+            "process?): leaving without the DDS teardown, which could block on it")
+        return False
     if executor is not None:
         if node is not None:
             # Detach first: destroy_node() ends by waking the node's executor, and waking an
@@ -259,6 +282,15 @@ def shutdown(executor, node) -> None:
     # 1 s a stop may take (measured on this 2-core machine, torch imported), 0.14-0.18 s when
     # the survivors are frozen out of them.
     gc.freeze()
+    return True
+
+
+def exit_without_teardown(code: int) -> None:
+    """End the process now with ``code`` (after :func:`shutdown` returned False): flush stdio and
+    ``os._exit``, so that neither rclpy's finalisers nor DDS run their teardown."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
@@ -284,5 +316,7 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) ->
         rclpy.logging.get_logger(node_factory.__module__.rsplit(".", 1)[-1]).error(f"{type(exc).__name__}: {exc}")
         code = 1
     finally:
-        shutdown(executor, node)
+        torn_down = shutdown(executor, node)
+    if not torn_down:
+        exit_without_teardown(code)
     return code
