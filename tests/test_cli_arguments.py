@@ -1,6 +1,7 @@
-"""Every numeric argument of every ``selftrig`` subcommand is typed (cli.options.Bounded) and refuses
-non-numeric, non-finite and out-of-range values at parse time: one error line naming the argument
-and the value, exit 2, before any work starts."""
+"""Every numeric argument of every ``selftrig`` subcommand is typed (cli.options.Bounded, or a
+comma-separated cli.options.NumberList of them) and refuses non-numeric, non-finite and
+out-of-range values at parse time: one error line naming the argument and the value (no usage
+block), exit 2, before any work starts."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import argparse
 import pytest
 
 from selftrig_ros.cli import SUBCOMMANDS, build_parser, main
-from selftrig_ros.cli.options import Bounded
+from selftrig_ros.cli.options import Bounded, NumberList
 
 # Valid values of the required positionals (the swept argument replaces its own).
 POSITIONALS = {"decide": {"state": ["0.1", "0.2", "0.0"]}, "record": {"bag": ["new_bag"]},
@@ -27,6 +28,13 @@ def _arguments():
     for command in SUBCOMMANDS:
         for action in _subparser(command)._actions:
             if isinstance(action.type, Bounded):
+                yield command, action
+
+
+def _list_arguments():
+    for command in SUBCOMMANDS:
+        for action in _subparser(command)._actions:
+            if isinstance(action.type, NumberList):
                 yield command, action
 
 
@@ -74,16 +82,34 @@ def test_each_numeric_argument_refuses_bad_values_in_one_line(command, action, c
     for bad in _bad_values(action.type):
         if bad == "-inf" and (_count(action) > 1 or not action.option_strings):
             continue  # argparse takes "-inf" for an option there; "-1" and "inf" cover the range
-        with pytest.raises(SystemExit) as stop:
-            main(_argv(command, action, bad))
-        assert stop.value.code == 2, (command, name, bad)
-        errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
-        assert len(errors) == 1 and name in errors[0] and repr(bad) in errors[0], (bad, errors)
+        assert main(_argv(command, action, bad)) == 2, (command, name, bad)
+        errors = capsys.readouterr().err.splitlines()
+        assert len(errors) == 1 and "error:" in errors[0] and name in errors[0] and repr(bad) in errors[0], (bad, errors)
 
 
 def test_a_missing_coordinate_is_one_line_not_a_traceback(capsys):
-    with pytest.raises(SystemExit) as stop:
-        main(["decide", "1", "1", "--ref", "1", "1"])
-    assert stop.value.code == 2
-    errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
-    assert len(errors) == 1 and "X" in errors[0], errors
+    assert main(["decide", "1", "1", "--ref", "1", "1"]) == 2
+    errors = capsys.readouterr().err.splitlines()
+    assert len(errors) == 1 and "error:" in errors[0] and "X" in errors[0], errors
+
+
+def _bad_lists(numbers: NumberList) -> list[str]:
+    item = numbers.item
+    good = str(item.kind(item.low + 1 if item.low is not None else 1))
+    size = numbers.count or 2
+    values = ["abc", ",".join([good] * (size - 1) + ["nan"]), ",".join([good] * (size - 1) + [""])]
+    if numbers.count is not None:
+        values.append(",".join([good] * (size + 1)))
+    if numbers.distinct:
+        values.append(",".join([good] * size))
+    return values
+
+
+@pytest.mark.parametrize("command, action", list(_list_arguments()),
+                         ids=[f"{c}:{a.option_strings[0]}" for c, a in _list_arguments()])
+def test_each_list_argument_refuses_bad_entries_in_one_line(command, action, capsys):
+    name = action.option_strings[0]
+    for bad in _bad_lists(action.type):
+        assert main(_argv(command, action, bad)) == 2, (command, name, bad)
+        errors = capsys.readouterr().err.splitlines()
+        assert len(errors) == 1 and "error:" in errors[0] and name in errors[0], (bad, errors)

@@ -202,6 +202,15 @@ def test_evaluate_cli_includes_adp_when_a_model_is_given(tmp_path, capsys):
     assert code == 2 and len(err.strip().splitlines()) == 1 and "tau_max" in err
 
 
+def test_evaluate_cli_runs_a_constant_reference(tmp_path, capsys):
+    target = tmp_path / "constant.json"
+    assert main(["evaluate", "--episodes", "2", "--policies", "tau_max", "--reference", "2,2", "--json", str(target),
+                 *CLI_FAST]) == 0
+    assert "reference: (2, 2) from 0 s" in capsys.readouterr().out
+    schedule = json.loads(target.read_text())["episode_config"]["schedule"]
+    assert schedule == {"starts": [0.0], "velocities": [[2.0, 2.0]]}
+
+
 @pytest.mark.parametrize("arguments, needle", [
     (["--episodes", "0"], "--episodes"),
     (["--episodes", "many"], "'many'"),
@@ -214,6 +223,9 @@ def test_evaluate_cli_includes_adp_when_a_model_is_given(tmp_path, capsys):
     (["--horizon", "12.005"], "multiple"),
     (["--tau-max", "constant:abc"], "'abc'"),
     (["--tau-max", "nonsense"], "nonsense"),
+    (["--reference", "1"], "2 comma-separated values"),
+    (["--periods", "0.3,0.3"], "twice"),
+    (["--reference", "1,fast"], "'fast'"),
     (["--policies", "adp", "--model", "/nonexistent/net.pt"], "/nonexistent/net.pt"),
 ])
 def test_bad_cli_arguments_exit_2_with_one_line(arguments, needle, capsys):

@@ -38,8 +38,22 @@ SUBCOMMANDS: dict[str, str] = {
 }
 
 
+class UsageError(Exception):
+    """A command line argparse refused (unknown option, missing or malformed value); the message
+    is argparse's, prefixed with the (sub)command."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose refusals are exceptions: :func:`main` prints them as the one
+    error line every user error of ``selftrig`` gets (exit 2), without argparse's usage block
+    (``--help`` shows it). Subparsers are of this class too (argparse's default)."""
+
+    def error(self, message: str):
+        raise UsageError(f"{self.prog}: error: {message}")
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="selftrig", description="Optimal self-triggered feedback tools.")
+    parser = _Parser(prog="selftrig", description="Optimal self-triggered feedback tools.")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     subparsers.required = True
     for name, module in SUBCOMMANDS.items():
@@ -55,7 +69,11 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     command = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(only=command if command in SUBCOMMANDS else None)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:
+        print(exc, file=sys.stderr)
+        return 2
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -7,15 +7,9 @@ import dataclasses
 import json
 from pathlib import Path
 
-from selftrig_ros.cli.options import Bounded, add_problem_arguments, problem_from_args
+from selftrig_ros.cli.options import (GRID_SHAPE, POSITIVE_VALUES, REFERENCE_PAIR, Bounded, NumberList,
+                                      add_problem_arguments, problem_from_args)
 from selftrig_ros.core.paths import VALUE_NET_FILE
-
-
-def _floats(text: str, count: int, name: str) -> tuple:
-    parts = text.split(",")
-    if len(parts) != count:
-        raise ValueError(f"--{name} needs {count} comma-separated values, got {text!r}")
-    return tuple(float(p) for p in parts)
 
 
 def register(subparsers) -> None:
@@ -24,23 +18,23 @@ def register(subparsers) -> None:
                                                "the excess cost of the tau_max and ADP policies at reported states "
                                                "(exact policy evaluation on the grid) and in closed loop (the "
                                                "segment model simulated on common random numbers).")
-    parser.add_argument("--segment", default="1,1", help="transmitted reference V,W of the segment (default: 1,1)")
+    parser.add_argument("--segment", type=REFERENCE_PAIR, default="1,1", help="transmitted reference V,W of the segment (default: 1,1)")
     parser.add_argument("--model", type=Path, default=None, help=f"value network (default: models/{VALUE_NET_FILE})")
-    parser.add_argument("--grid", default="25,25,24", help="nodes along x1,x2,x3 (default: 25,25,24)")
+    parser.add_argument("--grid", type=GRID_SHAPE, default="25,25,24", help="nodes along x1,x2,x3 (default: 25,25,24)")
     parser.add_argument("--box", type=Bounded(float, low=0.0, high=1e3, strict=True), default=4.0, help="half width of the x1, x2 box [m] (default: 4)")
     parser.add_argument("--position-scale", type=Bounded(float, low=0.0, high=1e3, strict=True), default=0.3,
                         help="x1, x2 nodes uniform in asinh(x / S) [m]; 0 = uniform (default: 0.3)")
     parser.add_argument("--heading-scale", type=Bounded(float, low=0.0, high=1e3, strict=True), default=2.0,
                         help="x3 nodes pi sinh(a u) / sinh(a), u uniform; 0 = uniform (default: 2)")
-    parser.add_argument("--refine", default=None,
+    parser.add_argument("--refine", type=NumberList(Bounded(float, low=1.0, high=100.0)), default=None,
                         help="spacing study: comma-separated refinement factors of --grid, e.g. 1,1.5,2 (each level "
                              "warm-started from the last; the finest is the reference)")
     parser.add_argument("--tol", type=Bounded(float, low=0.0, high=1e6, strict=True), default=1e-3, help="stop when sup |M V - V| < TOL (default: 1e-3)")
     parser.add_argument("--episodes", type=Bounded(int, low=0, high=10**6), default=200,
                         help="closed-loop episodes per policy on the segment model (0 = skip; default: 200)")
-    parser.add_argument("--periods", default="0.2,0.3,0.4,0.5,0.6",
+    parser.add_argument("--periods", type=POSITIVE_VALUES, default="0.2,0.3,0.4,0.5,0.6",
                         help="periods [s] of the periodic policies in the closed-loop comparison")
-    parser.add_argument("--box-check", default=None,
+    parser.add_argument("--box-check", type=NumberList(Bounded(float, low=0.0, high=1e3, strict=True)), default=None,
                         help="comma-separated smaller box half widths solved at the same spacing (sensitivity)")
     parser.add_argument("--margins", action="store_true",
                         help="decision margins on the optimum's closed loop (core.reference_optimum.decision_margins: "
@@ -63,9 +57,7 @@ def run(args: argparse.Namespace) -> int:
 
     problem = problem_from_args(args)
     limit_torch_threads()
-    segment = np.asarray(_floats(args.segment, 2, "segment"))
-    shape = tuple(int(v) for v in _floats(args.grid, 3, "grid"))
-    periods = _floats(args.periods, len(args.periods.split(",")), "periods")
+    segment, shape, periods = np.asarray(args.segment), args.grid, args.periods
     if args.episodes < 0 or args.episodes == 1:
         raise ConfigError(f"--episodes must be 0 (skip) or >= 2, got {args.episodes}")
     spec = ro.GridSpec(shape=shape, half_width=args.box, position_scale=args.position_scale,
@@ -77,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
 
     spacing = None
     if args.refine:
-        factors = [float(f) for f in args.refine.split(",")]
+        factors = list(args.refine)
         spacing, solution = ro.spacing_study(problem, tau_max, segment, spec, factors, states, tol=args.tol,
                                              episodes=max(args.episodes, 2), progress=lambda text: print(text, flush=True))
         spec = solution.grid_spec
@@ -113,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     if args.margins:
         report["decision_margins"] = ro.decision_margins(problem, tau_max, solution)
     if args.box_check:
-        widths = [float(w) for w in args.box_check.split(",")] + [spec.half_width]
+        widths = list(args.box_check) + [spec.half_width]
         report["box_sensitivity"] = ro.box_sensitivity(problem, tau_max, segment, spec, widths, states, args.tol)
 
     print(f"segment w_hat = ({segment[0]:g}, {segment[1]:g}), tau_max = {solution.tau_max_value:.4f} s")

@@ -25,12 +25,14 @@ class Bounded:
     kind : int or float.
     low, high : inclusive bounds (None: unbounded on that side).
     strict : the lower bound itself is refused (``> low``).
+    strict_high : the upper bound itself is refused (``< high``).
     """
 
     kind: type = float
     low: float | None = None
     high: float | None = None
     strict: bool = False
+    strict_high: bool = False
 
     @property
     def __name__(self) -> str:  # argparse names the type in some messages
@@ -42,7 +44,7 @@ class Bounded:
         if self.low is not None:
             parts.append(f"{'>' if self.strict else '>='} {self.low:g}")
         if self.high is not None:
-            parts.append(f"<= {self.high:g}")
+            parts.append(f"{'<' if self.strict_high else '<='} {self.high:g}")
         return f"{noun} {' and '.join(parts)}".strip()
 
     def __call__(self, text: str):
@@ -51,10 +53,51 @@ class Bounded:
         except (TypeError, ValueError):
             raise argparse.ArgumentTypeError(f"{text!r} is not {self.describe()}") from None
         below = self.low is not None and (value < self.low or (self.strict and value == self.low))
-        above = self.high is not None and value > self.high
+        above = self.high is not None and (value > self.high or (self.strict_high and value == self.high))
         if not math.isfinite(value) or below or above:
             raise argparse.ArgumentTypeError(f"{text!r} is not {self.describe()}")
         return value
+
+
+@dataclass(frozen=True)
+class NumberList:
+    """argparse ``type=`` for comma-separated numbers, each checked by ``item``:
+    ``type=NumberList(Bounded(float, low=0, strict=True))`` parses ``"0.1,0.3"`` to ``(0.1, 0.3)``.
+
+    A refused entry names itself and the list (``argument --periods: 'fast' is not a finite
+    number > 0 (in '0.1,fast')``); one line, exit 2, like :class:`Bounded`.
+
+    Attributes
+    ----------
+    item : the check of every entry.
+    count : exactly this many entries (None: one or more).
+    distinct : no value twice (a sweep that lists a value twice is a typo).
+    """
+
+    item: Bounded = Bounded(float)
+    count: int | None = None
+    distinct: bool = False
+
+    @property
+    def __name__(self) -> str:
+        return self.describe()
+
+    def describe(self) -> str:
+        how_many = "one or more" if self.count is None else str(self.count)
+        different = ", all different" if self.distinct else ""
+        return f"{how_many} comma-separated values, each {self.item.describe()}{different}"
+
+    def __call__(self, text: str) -> tuple:
+        parts = [part.strip() for part in str(text).split(",")]
+        if "" in parts or (self.count is not None and len(parts) != self.count):
+            raise argparse.ArgumentTypeError(f"{text!r} is not {self.describe()}")
+        try:
+            values = tuple(self.item(part) for part in parts)
+        except argparse.ArgumentTypeError as exc:
+            raise argparse.ArgumentTypeError(f"{exc} (in {text!r})") from None
+        if self.distinct and len(set(values)) != len(values):
+            raise argparse.ArgumentTypeError(f"{text!r} lists a value twice")
+        return values
 
 
 #: Shared ranges: sim or wall seconds, real-time factors, ROS domain ids, seeds, counts.
@@ -65,6 +108,12 @@ REAL_TIME_FACTOR = Bounded(float, low=0.0, high=1e4, strict=True)
 DOMAIN_ID = Bounded(int, low=0, high=232)
 SEED = Bounded(int, low=0, high=2**31 - 1)
 COUNT = Bounded(int, low=1, high=10**9)
+PROBABILITY_BELOW_ONE = Bounded(float, low=0.0, high=1.0, strict_high=True)
+#: Comma-separated lists: a reference (v_r, w_r), positive values (periods, costs, thresholds).
+REFERENCE_PAIR = NumberList(FINITE, count=2)
+POSITIVE_VALUES = NumberList(Bounded(float, low=0.0, high=1e6, strict=True), distinct=True)
+#: Nodes of a grid along x1, x2, x3 (core.reference_optimum.GridSpec checks n3 >= 3).
+GRID_SHAPE = NumberList(Bounded(int, low=2, high=10**4), count=3)
 
 
 def add_problem_arguments(parser: argparse.ArgumentParser, *, default: str | None = DEFAULT_PROBLEM,

@@ -14,58 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
-from selftrig_ros.cli.options import add_problem_arguments, problem_from_args
-from selftrig_ros.core.errors import ConfigError
+from selftrig_ros.cli.options import (GRID_SHAPE, POSITIVE_SECONDS, POSITIVE_VALUES, REFERENCE_PAIR, SEED, Bounded,
+                                      add_problem_arguments, problem_from_args)
 
 DEFAULT_MODEL = "value_net_tradeoff_s.pt"
 """The sampling-cost conditioned network in the models directory (core.paths.default_models_dir)."""
-
-
-def _numbers(option: str, text: str, *, minimum: float = 0.0, strict: bool = True) -> list[float]:
-    items = [item.strip() for item in str(text).split(",") if item.strip()]
-    if not items:
-        raise ConfigError(f"{option} needs at least one number, got {text!r}")
-    numbers = []
-    for item in items:
-        try:
-            value = float(item)
-        except ValueError:
-            raise ConfigError(f"{option}: {item!r} is not a number (in {text!r})") from None
-        if not math.isfinite(value) or value < minimum or (strict and value == minimum):
-            raise ConfigError(f"{option}: {item} must be a finite number {'>' if strict else '>='} {minimum:g}")
-        numbers.append(value)
-    return numbers
-
-
-def _integer(option: str, text: str, minimum: int) -> int:
-    try:
-        value = int(str(text).strip())
-    except ValueError:
-        raise ConfigError(f"{option} must be an integer >= {minimum}, got {text!r}") from None
-    if value < minimum:
-        raise ConfigError(f"{option} must be an integer >= {minimum}, got {value}")
-    return value
-
-
-def _grid(text: str) -> tuple[int, int, int]:
-    parts = [part.strip() for part in str(text).split(",")]
-    try:
-        shape = tuple(int(part) for part in parts)
-    except ValueError:
-        shape = ()
-    if len(shape) != 3 or shape[0] < 2 or shape[1] < 2 or shape[2] < 3:
-        raise ConfigError(f"--grid must be three integers n1,n2,n3 (n1, n2 >= 2, n3 >= 3), got {text!r}")
-    return shape  # type: ignore[return-value]
-
-
-def _single(option: str, text: str, *, strict: bool = True) -> float:
-    values = _numbers(option, text, strict=strict)
-    if len(values) != 1:
-        raise ConfigError(f"{option} takes one number, got {text!r}")
-    return values[0]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -77,32 +32,37 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--model", type=Path, default=None, metavar="PATH",
                         help=f"value network conditioned on S (default: <models dir>/{DEFAULT_MODEL})")
     parser.add_argument("--no-network", action="store_true", help="no ADP points: the optimum and the baselines only")
-    parser.add_argument("--s-values", default=joined(DEFAULT_S_VALUES), metavar="LIST",
+    parser.add_argument("--s-values", type=POSITIVE_VALUES, default=joined(DEFAULT_S_VALUES), metavar="LIST",
                         help=f"sampling costs S > 0, within the network's range (default {joined(DEFAULT_S_VALUES)})")
-    parser.add_argument("--periods", default=joined(defaults.periods), metavar="LIST",
+    parser.add_argument("--periods", type=POSITIVE_VALUES, default=joined(defaults.periods), metavar="LIST",
                         help=f"periodic baselines T [s] (default {joined(defaults.periods)})")
-    parser.add_argument("--sigmas", default=joined(defaults.event_sigmas), metavar="LIST",
+    parser.add_argument("--sigmas", type=POSITIVE_VALUES, default=joined(defaults.event_sigmas), metavar="LIST",
                         help=f"event-trigger relative thresholds sigma (default {joined(defaults.event_sigmas)})")
-    parser.add_argument("--event-epsilon", default=f"{defaults.event_epsilon:g}", metavar="X",
+    parser.add_argument("--event-epsilon", type=Bounded(float, low=0.0, high=1e6), default=defaults.event_epsilon,
+                        metavar="X",
                         help=f"event-trigger absolute floor (default {defaults.event_epsilon:g})")
-    parser.add_argument("--episodes", default=str(defaults.episodes), metavar="N",
+    parser.add_argument("--episodes", type=Bounded(int, low=2, high=10**6), default=defaults.episodes, metavar="N",
                         help=f"episodes per policy, >= 2 (default {defaults.episodes})")
-    parser.add_argument("--horizon", default=f"{defaults.horizon:g}", metavar="SECONDS",
+    parser.add_argument("--horizon", type=POSITIVE_SECONDS, default=defaults.horizon, metavar="SECONDS",
                         help=f"episode length [s] (default {defaults.horizon:g})")
-    parser.add_argument("--seed", default=str(defaults.seed), metavar="N", help="seed of the e_w streams (default 0)")
-    parser.add_argument("--w-hat", default=joined(defaults.w_hat), metavar="V,W",
+    parser.add_argument("--seed", type=SEED, default=defaults.seed, metavar="N", help="seed of the e_w streams (default 0)")
+    parser.add_argument("--w-hat", type=REFERENCE_PAIR, default=joined(defaults.w_hat), metavar="V,W",
                         help=f"the segment's reference v_r [m/s], w_r [rad/s] (default {joined(defaults.w_hat)})")
-    parser.add_argument("--grid", default=",".join(str(n) for n in DEFAULT_GRID.shape), metavar="N1,N2,N3",
+    parser.add_argument("--grid", type=GRID_SHAPE, default=",".join(str(n) for n in DEFAULT_GRID.shape),
+                        metavar="N1,N2,N3",
                         help=f"nodes of the optimum's grid (default {','.join(str(n) for n in DEFAULT_GRID.shape)})")
-    parser.add_argument("--grid-half-width", default=f"{DEFAULT_GRID.half_width:g}", metavar="M",
+    parser.add_argument("--grid-half-width", type=Bounded(float, low=0.0, high=1e3, strict=True),
+                        default=DEFAULT_GRID.half_width, metavar="M",
                         help=f"half width of the grid's (x1, x2) box [m] (default {DEFAULT_GRID.half_width:g})")
-    parser.add_argument("--position-scale", default=f"{DEFAULT_GRID.position_scale:g}", metavar="M",
+    parser.add_argument("--position-scale", type=Bounded(float, low=0.0, high=1e3), default=DEFAULT_GRID.position_scale,
+                        metavar="M",
                         help=f"asinh warp of x1, x2 nodes, 0 = uniform (default {DEFAULT_GRID.position_scale:g})")
-    parser.add_argument("--heading-scale", default=f"{DEFAULT_GRID.heading_scale:g}", metavar="A",
+    parser.add_argument("--heading-scale", type=Bounded(float, low=0.0, high=1e3), default=DEFAULT_GRID.heading_scale,
+                        metavar="A",
                         help=f"sinh warp of x3 nodes, 0 = uniform (default {DEFAULT_GRID.heading_scale:g})")
-    parser.add_argument("--tol", default=f"{defaults.tol:g}", metavar="X",
+    parser.add_argument("--tol", type=Bounded(float, low=0.0, high=1e6, strict=True), default=defaults.tol, metavar="X",
                         help=f"stopping tolerance of each grid solve (default {defaults.tol:g})")
-    parser.add_argument("--case-study-episodes", default="0", metavar="N",
+    parser.add_argument("--case-study-episodes", type=Bounded(int, low=0, high=10**6), default=0, metavar="N",
                         help="also run the particle-filter case study with N episodes per policy (default 0: skip)")
     parser.add_argument("--json", type=Path, default=Path("pareto.json"), metavar="FILE",
                         help="the sweep as JSON (default pareto.json)")
@@ -119,24 +79,11 @@ def _config(args: argparse.Namespace):
     from selftrig_ros.core.pareto import ParetoConfig
     from selftrig_ros.core.reference_optimum import GridSpec
 
-    s_values = _numbers("--s-values", args.s_values)
-    periods = _numbers("--periods", args.periods)
-    sigmas = _numbers("--sigmas", args.sigmas)
-    for option, values in (("--s-values", s_values), ("--periods", periods), ("--sigmas", sigmas)):
-        if len(set(values)) != len(values):
-            raise ConfigError(f"{option} lists a value twice: {getattr(args, option[2:].replace('-', '_'))!r}")
-    w_hat = _numbers("--w-hat", args.w_hat, minimum=-math.inf)
-    if len(w_hat) != 2:
-        raise ConfigError(f"--w-hat must be two numbers v_r,w_r, got {args.w_hat!r}")
-    grid = GridSpec(shape=_grid(args.grid), half_width=_single("--grid-half-width", args.grid_half_width),
-                    position_scale=_single("--position-scale", args.position_scale, strict=False),
-                    heading_scale=_single("--heading-scale", args.heading_scale, strict=False))
-    return ParetoConfig(s_values=s_values, periods=periods, event_sigmas=sigmas,
-                        event_epsilon=_single("--event-epsilon", args.event_epsilon, strict=False),
-                        episodes=_integer("--episodes", args.episodes, 2),
-                        horizon=_single("--horizon", args.horizon), seed=_integer("--seed", args.seed, 0),
-                        w_hat=tuple(w_hat), grid=grid, tol=_single("--tol", args.tol),
-                        case_study_episodes=_integer("--case-study-episodes", args.case_study_episodes, 0))
+    grid = GridSpec(shape=args.grid, half_width=args.grid_half_width, position_scale=args.position_scale,
+                    heading_scale=args.heading_scale)
+    return ParetoConfig(s_values=args.s_values, periods=args.periods, event_sigmas=args.sigmas,
+                        event_epsilon=args.event_epsilon, episodes=args.episodes, horizon=args.horizon, seed=args.seed,
+                        w_hat=args.w_hat, grid=grid, tol=args.tol, case_study_episodes=args.case_study_episodes)
 
 
 def _row(label: str, rate, tracking, total) -> str:

@@ -283,8 +283,11 @@ class EvaluationReport:
             row.append(f"{self.episodes_per_second(name):.1f}")
             cells.append(row)
         widths = [max(len(row[i]) for row in cells) for i in range(len(cells[0]))]
+        schedule = self.config.schedule
+        reference = ", ".join(f"({v:g}, {w:g}) from {start:g} s" for start, (v, w) in zip(schedule.starts, schedule.velocities))
         lines = [f"{self.episodes} episodes, T = {self.config.horizon:g} s, initial = {self.initial}, "
-                 f"seed = {self.seed}, tail window = {self.tail_window:g} s; mean ± 95% CI half width (Student t)"]
+                 f"seed = {self.seed}, tail window = {self.tail_window:g} s; mean ± 95% CI half width (Student t)",
+                 f"reference: {reference}"]
         floor = self.summary(self.policies[0], "feedforward_cost").mean
         if math.isfinite(floor):
             lines.append(f"feed-forward input cost (in every J and tracking, no policy can change it): {floor:.4g}")
