@@ -35,6 +35,7 @@ SUBCOMMANDS: dict[str, str] = {
     "finetune": "finetune",
     "demo": "demo",
     "optimum": "optimum",
+    "bank": "bank",
 }
 
 

@@ -8,6 +8,7 @@ differing field (core.artifacts.load_checkpoint).
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Iterable
 
@@ -18,7 +19,7 @@ from selftrig_ros.core.paths import VALUE_NET_FILE, default_models_dir, default_
 SAMPLING_COST_PATH = "problem.cost.sampling_cost"
 
 __all__ = ["VALUE_NET_FILE", "default_value_net_path", "limit_torch_threads", "load_value_network",
-           "load_value_network_if_present", "find_value_network"]
+           "load_value_network_if_present", "find_value_network", "assemble_cost_bank"]
 
 
 def limit_torch_threads() -> None:
@@ -97,7 +98,6 @@ def find_value_network(problem: ProblemConfig, tau_max) -> Path | None:
     then by name), networks conditioned on the sampling cost (whose range holds the problem's S)
     after them. None when no card matches.
     """
-    import json
 
     candidates = []
     for network in default_models_dir().glob("*.pt"):
@@ -135,3 +135,80 @@ def load_value_network_if_present(path: Path | None, problem: ProblemConfig, tau
                           "(train one with `selftrig train --config ...` or pass --model PATH)")
     approximator, _card = load_value_network(path, problem, tau_max)
     return approximator, str(path)
+
+
+def assemble_cost_bank(paths: Iterable[Path]):
+    """One value network for a range of sampling costs from networks trained at one S each.
+
+    Parameters
+    ----------
+    paths : two or more ``.pt`` checkpoints whose cards name the same problem (every field but
+        ``cost.sampling_cost``, which must differ between them) and tau_max, each trained for a
+        single S with the ``sampling_lower_bound`` baseline.
+
+    Returns
+    -------
+    (bank, card): a ``cost_bank`` approximator (core.approximators.cost_bank) with the members
+    ordered by S, and its model card: the members' problem and tau_max, the range
+    ``training.sampling_cost_range`` = (lowest S, highest S) that marks it as conditioned, and per
+    member its file, S, steps, convergence and wall time.
+
+    Raises
+    ------
+    ModelFileError
+        Fewer than two files, a file that does not load, a member conditioned on S itself or with
+        another baseline, members of different problems (the first differing field named) or two
+        members at the same S.
+    """
+    import torch
+
+    from selftrig_ros.core.approximators import CostBankApproximator, CostBankSettings
+    from selftrig_ros.core.artifacts import load_checkpoint
+    from selftrig_ros.core.config import Domain, from_mapping
+
+    paths = [Path(path) for path in paths]
+    if len(paths) < 2:
+        raise ModelFileError(f"a cost bank needs at least two member networks, got {len(paths)}")
+    members = []
+    for path in paths:
+        approximator, card = load_checkpoint(path)
+        if (card.get("training") or {}).get("sampling_cost_range"):
+            raise ModelFileError(f"{path} is conditioned on the sampling cost already; a bank member is a network for one S")
+        if card.get("value_baseline") != "sampling_lower_bound":
+            raise ModelFileError(f"{path} has value baseline {card.get('value_baseline')!r}; bank members need "
+                                 "'sampling_lower_bound' (their excess over S V_lb1 is what the bank blends)")
+        members.append((float(card["problem"]["cost"]["sampling_cost"]), path, approximator, card))
+    members.sort(key=lambda member: member[0])
+    first_cost, first_path, _, first = members[0]
+    for cost, path, _, card in members[1:]:
+        if cost == first_cost:
+            raise ModelFileError(f"{first_path} and {path} are both trained for sampling_cost {cost:g}")
+        for section in ("problem", "tau_max"):
+            ours = json.loads(json.dumps(card[section]))
+            theirs = json.loads(json.dumps(first[section]))
+            if section == "problem":
+                ours["cost"].pop("sampling_cost")
+                theirs["cost"].pop("sampling_cost")
+            if ours != theirs:
+                key = next((k for k in sorted(set(ours) | set(theirs)) if ours.get(k) != theirs.get(k)), section)
+                raise ModelFileError(f"{path} was trained for another {section} than {first_path}: {section}.{key} "
+                                     f"{ours.get(key)!r} against {theirs.get(key)!r}")
+    knots = [cost for cost, *_ in members]
+    settings = CostBankSettings(knots=knots, members=[approximator.config() for _, _, approximator, _ in members])
+    domain = from_mapping(Domain, members[0][2].config()["domain"])
+    bank = CostBankApproximator(settings, domain, [approximator for _, _, approximator, _ in members])
+    card = {
+        "problem": first["problem"],
+        "tau_max": first["tau_max"],
+        "value_baseline": "sampling_lower_bound",
+        "domain": first.get("domain"),
+        "training": {"sampling_cost_range": [knots[0], knots[-1]],
+                     "bank": [{"sampling_cost": cost, "network": path.name, "steps": card.get("steps"),
+                               "converged": card.get("converged"), "wall_time_s": card.get("wall_time_s")}
+                              for cost, path, _, card in members]},
+        "converged": all(bool(card.get("converged")) for *_, card in members),
+        "steps": sum(int(card.get("steps") or 0) for *_, card in members),
+        "wall_time_s": sum(float(card.get("wall_time_s") or 0.0) for *_, card in members),
+        "torch_version": torch.__version__,
+    }
+    return bank, card

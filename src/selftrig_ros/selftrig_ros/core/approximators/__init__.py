@@ -18,6 +18,10 @@ The paper advocates no architecture; the user picks one by configuration:
     compactly supported window around the origin: outside the window the value is exactly the
     quadratic (the far field cannot drift by extrapolation), inside it the network resolves the
     bowl where the closed loop lives (docs/vi_tradeoff.md, item 8).
+``"cost_bank"``
+    One network per sampling cost S_k (``members``, any of the kinds above), blended linearly in
+    log S between neighbouring knots: a value for every S in [S_1, S_K] from networks trained at
+    one S each (features (N, 6), the last column S; assembled by ``selftrig bank``).
 
 Features are rows ``(x1, x2, x3, v_r, w_r)`` (see :data:`FEATURES`). Every approximator maps
 them into the normalised box [-1, 1]^5 of a :class:`~selftrig_ros.core.config.Domain` (x1, x2 by
@@ -27,7 +31,7 @@ the box; callers that must count such states use :func:`clip_features`.
 :func:`desired_properties` measures the paper's Desired Properties (i)-(iii) for one update.
 
 The package: :mod:`.base` (the protocol, normalisation, settings and parameter plumbing),
-:mod:`.mlp`, :mod:`.local` (rbf, grid), :mod:`.quadratic_residual`, :mod:`.properties`; the
+:mod:`.mlp`, :mod:`.local` (rbf, grid), :mod:`.quadratic_residual`, :mod:`.cost_bank`, :mod:`.properties`; the
 factory :func:`make_approximator` is here.
 """
 
@@ -39,6 +43,7 @@ import numpy as np
 
 from selftrig_ros.core.approximators.base import (FEATURES, ValueApproximator, _settings_from_config, _torch_generator,
                                                   clip_features)
+from selftrig_ros.core.approximators.cost_bank import CostBankApproximator, CostBankSettings
 from selftrig_ros.core.approximators.local import GridApproximator, GridSettings, RBFApproximator, RBFSettings
 from selftrig_ros.core.approximators.mlp import MLPApproximator, MLPSettings
 from selftrig_ros.core.approximators.properties import desired_properties
@@ -49,7 +54,8 @@ from selftrig_ros.core.errors import ConfigError, ConfigTypeError
 
 __all__ = ["FEATURES", "ValueApproximator", "clip_features", "desired_properties", "make_approximator",
            "quadratic_features", "MLPSettings", "MLPApproximator", "RBFSettings", "RBFApproximator", "GridSettings",
-           "GridApproximator", "QuadraticResidualSettings", "QuadraticResidualApproximator"]
+           "GridApproximator", "QuadraticResidualSettings", "QuadraticResidualApproximator", "CostBankSettings",
+           "CostBankApproximator"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -57,18 +63,19 @@ __all__ = ["FEATURES", "ValueApproximator", "clip_features", "desired_properties
 # --------------------------------------------------------------------------------------------
 
 _KINDS = {"mlp": MLPSettings, "rbf": RBFSettings, "grid": GridSettings,
-          "quadratic_residual": QuadraticResidualSettings}
+          "quadratic_residual": QuadraticResidualSettings, "cost_bank": CostBankSettings}
 
 
 def make_approximator(config: Mapping, *, domain: Domain, rng: np.random.Generator) -> ValueApproximator:
-    """Build an approximator from ``{"kind": "mlp" | "rbf" | "grid" | "quadratic_residual", ...}``.
+    """Build an approximator from ``{"kind": "mlp" | "rbf" | "grid" | "quadratic_residual" | "cost_bank", ...}``.
 
     Parameters
     ----------
     config : mapping
         ``kind`` plus the keys of :class:`MLPSettings`, :class:`RBFSettings`,
-        :class:`GridSettings` or :class:`QuadraticResidualSettings` (missing keys take their
-        defaults). A ``domain`` entry, as written
+        :class:`GridSettings`, :class:`QuadraticResidualSettings` or :class:`CostBankSettings`
+        (missing keys take their defaults; a bank's members are built in order, each drawing from
+        ``rng`` as it would alone). A ``domain`` entry, as written
         by ``config()``, is accepted when it equals ``domain``.
     domain : Domain
         Normalisation box of the features.
@@ -101,6 +108,9 @@ def make_approximator(config: Mapping, *, domain: Domain, rng: np.random.Generat
         return MLPApproximator(settings, domain, _torch_generator(rng))
     if kind == "quadratic_residual":
         return QuadraticResidualApproximator(settings, domain, _torch_generator(rng))
+    if kind == "cost_bank":
+        return CostBankApproximator(settings, domain,
+                                    [make_approximator(member, domain=domain, rng=rng) for member in settings.members])
     return (RBFApproximator if kind == "rbf" else GridApproximator)(settings, domain)
 
 

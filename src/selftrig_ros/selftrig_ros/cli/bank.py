@@ -1,0 +1,51 @@
+"""``selftrig bank``: one value network for a range of sampling costs, from networks trained at one S each.
+
+    selftrig train --config tradeoff --training tradeoff_segment --set cost.sampling_cost=0.01 --name member_0.01
+    ...
+    selftrig bank member_*.pt --name value_net_tradeoff_s
+
+The bank (core.approximators.cost_bank) answers for every S between its lowest and highest
+member, blending neighbouring members' values linearly in log S; the trigger controller's
+``sampling_cost`` parameter and ``selftrig pareto`` accept any S in that range.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from selftrig_ros.cli.train import check_writable
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("bank", help="assemble single-S value networks into one for a range of S",
+                                   description=__doc__.split("\n\n")[0])
+    parser.add_argument("members", nargs="+", type=Path, metavar="MEMBER.pt",
+                        help="two or more value networks of one problem and tau_max, each trained for its own "
+                             "cost.sampling_cost")
+    parser.add_argument("--out", type=Path, default=None, help="output directory (default: the models directory)")
+    parser.add_argument("--name", default="value_net_tradeoff_s", help="file stem of the bank and its card "
+                        "(default: value_net_tradeoff_s)")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing network")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from selftrig_ros.core.artifacts import save_checkpoint
+    from selftrig_ros.core.models import assemble_cost_bank, limit_torch_threads
+    from selftrig_ros.core.paths import default_models_dir
+
+    limit_torch_threads()
+    out = args.out or default_models_dir()
+    network = out / f"{args.name}.pt"
+    if network.exists() and not args.force:
+        raise FileExistsError(f"{network} exists; pass --force to overwrite it")
+    check_writable(out)
+    bank, card = assemble_cost_bank(args.members)
+    save_checkpoint(network, bank, card, overwrite=True)
+    print(f"wrote {network} and {network.with_suffix('.json')}")
+    print(json.dumps({"sampling_cost_range": card["training"]["sampling_cost_range"],
+                      "members": [(m["sampling_cost"], m["network"]) for m in card["training"]["bank"]],
+                      "converged": card["converged"]}, indent=2))
+    return 0
