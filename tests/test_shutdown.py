@@ -308,11 +308,11 @@ def test_graph_stops(tmp_path, state, kind):
     assert len(outcomes) == len(NODES)
     _assert_all_ok(outcomes)
     if state == "lockstep":
-        # The suspended controller never acknowledges, so every node that writes to it leaves
-        # without the DDS teardown, which could block on it (nodes.runtime.shutdown). The others
-        # may too: their readers in those nodes were never told that they left.
+        # The suspended controller never acknowledges the shutdown announcement every node makes
+        # on the readiness topic, which it reads, so every node stopped beside it leaves without
+        # the DDS teardown, which could block on it (nodes.runtime.shutdown).
         left = {o.node for o in outcomes if LEFT_WITHOUT_TEARDOWN in (tmp_path / f"{o.node}.log").read_text()}
-        assert left >= {"reference_generator", "plant_sim", "particle_filter"}, left
+        assert left >= set(NODES) - {"trigger_controller"}, left
 
 
 @pytest.mark.skipif(not os.environ.get("SELFTRIG_SOAK_CYCLES"), reason="soak loop: set SELFTRIG_SOAK_CYCLES=N")

@@ -118,7 +118,7 @@ class ParticleFilterNode(ConfiguredNode):
         self.create_subscription(TwistStamped, CMD_VEL, self._on_cmd, topic_qos(CMD_VEL))
         self.create_subscription(Header, NEXT_TRANSMISSION, self._on_schedule, topic_qos(NEXT_TRANSMISSION))
         self._retry_timer = None
-        self._readiness = Readiness(self, diagnostics=self.diagnostics)
+        self.readiness = Readiness(self, diagnostics=self.diagnostics)
 
     def check_parameters(self, config: FilterParams) -> None:
         try:

@@ -461,7 +461,7 @@ class PlantSim(ConfiguredNode):
         self._pose_step_ns = round(NS_PER_S / cfg.pose_rate)
         self._timer = self.create_timer(cfg.tick_period, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diagnostics.set_status("phase", self.phase)
-        self._readiness = Readiness(self, diagnostics=self.diagnostics, coordinator=True)
+        self.readiness = Readiness(self, diagnostics=self.diagnostics, coordinator=True)
 
     # ------------------------------------------------------------------ parameters
 
@@ -527,7 +527,7 @@ class PlantSim(ConfiguredNode):
         self._timer.reset()
 
     def _startup(self) -> None:
-        readiness = self._readiness
+        readiness = self.readiness
         missing = readiness.go_when_matched(self.config.participants)
         if readiness.state == GO:
             for robot in self.robots:

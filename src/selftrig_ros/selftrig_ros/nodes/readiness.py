@@ -229,6 +229,13 @@ class Readiness:
             self._published, self._published_at = declaration, now
             self._publisher.publish(declaration.to_message())
 
+    def announce(self) -> None:
+        """Publish this node's last declaration again. At shutdown its acknowledgement shows
+        that every participant of the run still reads (each one reads this topic), which
+        nodes.runtime.shutdown waits for before it tears DDS down."""
+        if self._published is not None:
+            self._publisher.publish(self._published.to_message())
+
     def missing(self, participants: Iterable[str]) -> list[str]:
         """Coordinator: what keeps it from ``go`` (participants resolved in this node's namespace)."""
         namespace = self._node.get_namespace().rstrip("/")

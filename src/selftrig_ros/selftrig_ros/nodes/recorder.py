@@ -138,7 +138,7 @@ class RecorderNode(Node):
         self.diagnostics = Diagnostics(self)
         self.diagnostics.set_status("bag", self.config.bag_path)
         # Last: the declaration lists every subscription (nodes.readiness).
-        self._readiness = Readiness(self, diagnostics=self.diagnostics)
+        self.readiness = Readiness(self, diagnostics=self.diagnostics)
         self.get_logger().info(f"recording {len(self.config.topics)} topics into {self.config.bag_path}")
 
     def _read_parameters(self) -> RecorderConfig:

@@ -81,7 +81,7 @@ class ReferenceGenerator(ConfiguredNode):
         # EventsExecutor waited for the clock to pass the deadline: the plant's wait timed out).
         self.create_subscription(ClockMsg, CLOCK, self._on_clock, topic_qos(CLOCK, GRID_STREAM_DEPTH))
         self._trail = TrailPublisher(self, REFERENCE_ODOM, REFERENCE_PATH, REFERENCE_FRAME, self.config.odometry_every)
-        self._readiness = Readiness(self, diagnostics=self.diagnostics, on_go=lambda: self.publish_sample(0))
+        self.readiness = Readiness(self, diagnostics=self.diagnostics, on_go=lambda: self.publish_sample(0))
 
     def check_parameters(self, config: ReferenceParams) -> None:
         try:
@@ -104,7 +104,7 @@ class ReferenceGenerator(ConfiguredNode):
         """
         # Nothing before "go": a clock that already runs (a simulator's) must not send samples
         # to readers that have not matched yet; the samples owed since 0 follow "go" in order.
-        if now <= 0 or self._readiness.coordinator_state not in (GO, RUNNING):
+        if now <= 0 or self.readiness.coordinator_state not in (GO, RUNNING):
             return
         if now < (self._next_sample - 1) * self._period_ns:  # the clock went back: a restarted simulation
             self._next_sample = now // self._period_ns

@@ -104,7 +104,7 @@ class RobotBridge(ConfiguredNode):
         self._startup_timer = self.create_timer(STARTUP_PERIOD, self._startup,
                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._timer = None
-        self._readiness = Readiness(self, diagnostics=self.diagnostics, coordinator=True)
+        self.readiness = Readiness(self, diagnostics=self.diagnostics, coordinator=True)
 
     # ------------------------------------------------------------------ subscriptions
 
@@ -141,7 +141,7 @@ class RobotBridge(ConfiguredNode):
         stamp = self._gate.accept(NEXT_TRANSMISSION, msg, (), None, allow_future=True)
         if stamp is None:
             return
-        if self._readiness.state != RUNNING:
+        if self.readiness.state != RUNNING:
             self._startup_schedule = self._startup_schedule or stamp == 0
             return
         if stamp <= self._last_tx:
@@ -172,7 +172,7 @@ class RobotBridge(ConfiguredNode):
         self._transmit(now, scheduled=self._schedule is not None)
 
     def _startup(self) -> None:
-        readiness = self._readiness
+        readiness = self.readiness
         missing = readiness.go_when_matched(self.config.participants)
         if readiness.state == GO:
             for ready, what in ((self._references.latest is not None, "the reference sample"),

@@ -229,10 +229,15 @@ def shutdown(executor, node) -> bool:
     """Tear down in the order rclpy itself uses (its global executor, ros2/demos' composition
     demos): ``executor.shutdown()``, then the node, then the context; each step bounded.
 
-    First the node's readers get :data:`SHUTDOWN_ACK_LIMIT` to acknowledge what it sent, then
-    ``node.close_outputs()`` (when the node has one: the recorder's bag) runs. When a reader did
-    not acknowledge in time, the DDS teardown is left out and False is returned: the caller then
-    ends the process with :func:`exit_without_teardown`. A reader that does not acknowledge may
+    First the node announces its readiness declaration once more (``node.readiness``, when it
+    has one: every node of a run reads that topic), and its readers get :data:`SHUTDOWN_ACK_LIMIT`
+    to acknowledge what it sent; then ``node.close_outputs()`` (when the node has one: the
+    recorder's bag) runs. When a reader did not acknowledge in time, the DDS teardown is left out
+    and False is returned: the caller then ends the process with :func:`exit_without_teardown`.
+    The announcement makes every participant of the run a reader to hear from, not only those of
+    the node's own data: the DDS teardown writes to every participant (below), so a node whose
+    data nobody frozen reads (the reference generator beside a frozen controller) blocked in it
+    too. A reader that does not acknowledge may
     not be reading at all (a process suspended with SIGSTOP or Ctrl-Z), and Fast DDS's
     shared-memory transport can then block a sender: when it (re)opens the port of a listener
     that stopped answering it runs a health check of up to 1 s, holding the port's interprocess
@@ -256,6 +261,9 @@ def shutdown(executor, node) -> bool:
     context = executor.context if executor is not None else rclpy.utilities.get_default_context()
     acknowledged = True
     if node is not None and context.ok():
+        readiness = getattr(node, "readiness", None)
+        if readiness is not None:
+            readiness.announce()
         acknowledged = wait_for_all_acked(list(node.publishers), SHUTDOWN_ACK_LIMIT, interruptible=False)
     close_outputs = getattr(node, "close_outputs", None)
     if close_outputs is not None:

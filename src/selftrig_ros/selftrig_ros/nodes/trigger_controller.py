@@ -177,7 +177,7 @@ class TriggerController(ConfiguredNode):
         self.create_subscription(TwistStamped, REFERENCE_MEASUREMENT, self._on_reference,
                                  topic_qos(REFERENCE_MEASUREMENT))
         self.create_subscription(Header, TRANSMISSION_LOST, self._on_lost, topic_qos(TRANSMISSION_LOST))
-        self._readiness = Readiness(self, diagnostics=self.diagnostics, on_go=self._publish_initial_schedule)
+        self.readiness = Readiness(self, diagnostics=self.diagnostics, on_go=self._publish_initial_schedule)
 
     def check_parameters(self, config: ControllerParams) -> None:
         try:
