@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Regenerate models/value_net_tradeoff_s.pt: one tradeoff network per sampling cost on the (1, 1)
+# segment (config/training/tradeoff_segment.yaml), assembled into a bank (core.approximators.cost_bank).
+# About 40 min of one core (3-8 min per member); MEMBERS=DIR keeps the members elsewhere.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+members=${MEMBERS:-build/bank}
+mkdir -p "$members"
+selftrig=.venv/bin/selftrig
+for cost in 0.01 0.0316 0.1 0.316 1 10 100 1000; do
+  budget=()
+  # Where the optimum is tau_max self-triggering, 100 steps of value iteration after the evaluation.
+  if python3 -c "import sys; sys.exit(0 if float('$cost') >= 1 else 1)"; then budget=(--max-steps 250); fi
+  "$selftrig" train --config tradeoff --training tradeoff_segment --set "cost.sampling_cost=$cost" \
+    --out "$members" --name "member_S$cost" --force "${budget[@]}"
+done
+"$selftrig" bank "$members"/member_S{0.01,0.0316,0.1,0.316,1,10,100,1000}.pt --name value_net_tradeoff_s --force
