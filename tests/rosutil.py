@@ -85,3 +85,32 @@ def private_context(domain_id: int) -> Iterator[object]:
         yield context
     finally:
         context.try_shutdown()
+
+
+def run_beside(graph, observer, *, timeout: float, during: Callable[[], None] | None = None,
+               wait_timeout: float = 5.0):
+    """Start ``graph`` (selftrig_ros.launcher.Graph) and spin ``observer`` (an in-process node
+    declared among its observers) until the plant ends its run or a node exits, at most
+    ``timeout`` wall seconds; ``during()`` after every spin. Then drain what is still in flight,
+    wait for the graph and stop it. Returns (graph result, {node: log tail})."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=observer.context)
+    executor.add_node(observer)
+    try:
+        graph.start()
+        plant = graph.processes["plant_sim"].process
+        others = [p.process for n, p in graph.processes.items() if n != "plant_sim"]
+        deadline = time.monotonic() + timeout
+        while plant.poll() is None and all(p.poll() is None for p in others) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+            if during is not None:
+                during()
+        for _ in range(20):  # the plant's final messages
+            executor.spin_once(timeout_sec=0.01)
+        result = graph.wait(timeout=wait_timeout)
+    finally:
+        graph.stop()
+        executor.shutdown()
+        observer.destroy_node()
+    return result, {name: process.log_tail() for name, process in graph.processes.items()}

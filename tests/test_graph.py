@@ -8,7 +8,6 @@ transmission from the first one.
 from __future__ import annotations
 
 import itertools
-import time
 
 import numpy as np
 import pytest
@@ -20,7 +19,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
-from rosutil import executable, private_context, wait_for  # noqa: E402
+from rosutil import run_beside, executable, private_context, wait_for  # noqa: E402
 from selftrig_ros.launcher import Graph  # noqa: E402
 from selftrig_ros.nodes.messages import NS_PER_S, stamp_ns, topic_qos  # noqa: E402
 from selftrig_ros.nodes.readiness import Readiness  # noqa: E402
@@ -66,28 +65,10 @@ def _run_graph(tmp_path, controller: dict, plant: dict | None = None, realtime_p
     domain_id = next(GRAPH_DOMAINS)
     with private_context(domain_id) as ctx:
         probe = Probe(ctx)
-        executor = SingleThreadedExecutor(context=ctx)
-        executor.add_node(probe)
         graph = Graph(domain_id=domain_id, log_dir=tmp_path / "logs", overrides=overrides,
                       observers=(PROBE_NAME,), realtime_priority=realtime_priority)
-        try:
-            graph.start()
-            plant = graph.processes["plant_sim"].process
-            others = [p.process for n, p in graph.processes.items() if n != "plant_sim"]
-            deadline = time.monotonic() + 90.0
-            while plant.poll() is None and all(p.poll() is None for p in others) and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.02)
-                if during is not None:
-                    during(probe)
-            # Drain what is still in flight after the plant's final messages.
-            for _ in range(20):
-                executor.spin_once(timeout_sec=0.01)
-            result = graph.wait(timeout=5.0)
-        finally:
-            graph.stop()
-            executor.shutdown()
-            probe.destroy_node()
-    logs = {n: p.log_tail() for n, p in graph.processes.items()}
+        result, logs = run_beside(graph, probe, timeout=90.0,
+                                  during=None if during is None else lambda: during(probe))
     return result, probe, logs
 
 

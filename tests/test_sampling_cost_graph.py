@@ -11,19 +11,17 @@ from the bag by the recorder-independent reader (bag_series).
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
 
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 from geometry_msgs.msg import Vector3Stamped  # noqa: E402
 
-from rosutil import executable, private_context  # noqa: E402
+from rosutil import executable, private_context, run_beside  # noqa: E402
 from selftrig_ros.bag_series import read_series  # noqa: E402
 from selftrig_ros.nodes.messages import NS_PER_S, stamp_ns, topic_qos  # noqa: E402
 from selftrig_ros.core.paths import default_models_dir  # noqa: E402
@@ -81,23 +79,9 @@ def test_setting_the_sampling_cost_mid_run_changes_the_transmission_rate_in_the_
     overrides["reference_generator"] = {"schedule_starts": [0.0], "schedule_v": [1.0], "schedule_w": [1.0]}
     with private_context(DOMAIN_ID) as ctx:
         setter = Setter(ctx)
-        executor = SingleThreadedExecutor(context=ctx)
-        executor.add_node(setter)
         graph = Graph(domain_id=DOMAIN_ID, log_dir=tmp_path / "logs", overrides=overrides,
                       nodes=("recorder",) + GRAPH_NODES, observers=(PROBE_NAME,))
-        try:
-            graph.start()
-            plant = graph.processes["plant_sim"].process
-            deadline = time.monotonic() + 120.0
-            while plant.poll() is None and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.02)
-                setter.step()
-            result = graph.wait(timeout=10.0)
-        finally:
-            graph.stop()
-            executor.shutdown()
-            setter.destroy_node()
-    logs = {n: p.log_tail() for n, p in graph.processes.items()}
+        result, logs = run_beside(graph, setter, timeout=120.0, during=setter.step, wait_timeout=10.0)
     assert result.ok, f"{result.problems} {result.returncodes}\n" + "\n".join(f"--- {n}\n{t}" for n, t in logs.items())
     assert setter.future is not None and setter.future.done(), "the parameter request was never sent or answered"
     answer = setter.future.result().results[0]
