@@ -256,8 +256,8 @@ def message_key(topic: str, msg) -> tuple:
     if not (hasattr(msg, "header") or hasattr(msg, "frame_id")):  # /clock: never injected
         return (topic.lstrip("/"),)
     header = msg.header if hasattr(msg, "header") else msg
-    if hasattr(msg, "twist"):
-        value = msg.twist.linear.x
+    if hasattr(msg, "twist"):  # TwistStamped, or Odometry's TwistWithCovariance
+        value = (msg.twist.twist if hasattr(msg.twist, "twist") else msg.twist).linear.x
     elif hasattr(msg, "vector"):
         value = msg.vector.x
     elif hasattr(msg, "pose"):
