@@ -75,14 +75,21 @@ def _kill_and_restart(graph: Graph, probe: Probe, spin, name: str) -> dict:
     kill_sim_ns, kill_wall = probe.clock_ns, time.monotonic()
     victim.send_signal(signal.SIGKILL)
     victim.wait(timeout=10)
-    answered = {stamp for stamp, _ in probe.commands}
-    # The first transmission after the kill that no command answers: the watchdog runs from it.
-    wait_for(lambda: any(t > kill_sim_ns and t not in answered for t in probe.transmissions), 60.0, step=spin,
-             what="an unanswered transmission")
-    due_ns = min(t for t in probe.transmissions if t > kill_sim_ns and t not in answered)
-    wait_for(lambda: probe.stopped_since(due_ns) is not None, 60.0, step=spin, what="the watchdog to stop the robot")
-    stop_ns = probe.stopped_since(due_ns)
+
+    def first_unanswered() -> int | None:
+        # The first transmission after the kill that no command answers: the watchdog runs from it.
+        # The set of answers is read afresh: the probe's clock lags the plant's, so a transmission
+        # stamped after kill_sim_ns may have been answered before the kill, its command still in flight.
+        answered = {stamp for stamp, _ in probe.commands}
+        return min((t for t in probe.transmissions if t > kill_sim_ns and t not in answered), default=None)
+
+    wait_for(lambda: first_unanswered() is not None and probe.stopped_since(first_unanswered()) is not None, 60.0,
+             step=spin, what="the watchdog to stop the robot")
     stop_wall = time.monotonic()
+    # Every command for the transmissions before the stop has arrived by now (the plant stopped
+    # the robot because none came for watchdog_timeout), so this is the transmission it ran from.
+    due_ns = first_unanswered()
+    stop_ns = probe.stopped_since(due_ns)
     # Restart with the same command line, as a supervisor (systemd, ros2 launch respawn) would.
     log_path = graph.log_dir / f"{name}.restarted.log"
     env = ros_environment(graph.domain_id, graph.install, graph.log_dir)
