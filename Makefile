@@ -36,9 +36,11 @@ $(WS_STAMP): | build/.dir
 demo: setup
 	$(VENV)/bin/selftrig demo --out runs
 
-# Lint first (seconds): pyflakes-class errors (undefined names, unused imports) and syntax errors.
+# Lint first (seconds): ruff (pyflakes-class errors and syntax errors) and mypy on the package;
+# both configured in pyproject.toml.
 lint: setup
-	$(VENV)/bin/ruff check --select F,E9 --line-length 120 src tests benchmarks scripts
+	$(VENV)/bin/ruff check src tests benchmarks scripts
+	$(VENV)/bin/mypy
 
 test: setup lint
 	$(PY) -m pytest tests -m "not faults_long"

@@ -12,12 +12,12 @@ import contextlib
 import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Final, Iterator
 
 from selftrig_ros.core.errors import BagFileError, InvalidInputError
 
 #: rosbag2 metadata version written (Jazzy's rosbag2 writes 9).
-BAG_VERSION = 9
+BAG_VERSION: Final = 9
 
 
 def _jazzy_typestore():
@@ -174,7 +174,7 @@ def read_bag(bag: Path | str, topics: list[str] | None = None) -> Iterator[BagMe
     with path.open("rb") as stream, _readable(path):
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for schema, channel, message, decoded in reader.iter_decoded_messages(topics=topics):
-            yield BagMessage(channel.topic, message.log_time, schema.name, decoded)
+            yield BagMessage(channel.topic, message.log_time, schema.name if schema is not None else "", decoded)
 
 
 def bag_topics(bag: Path | str) -> dict[str, str]:

@@ -178,7 +178,7 @@ def plan_graph(nodes: tuple[str, ...], overrides: Mapping[str, Mapping[str, Any]
         raise LaunchError("robot_bridge serves one robot: start one graph per robot (one ROS domain each)")
     planned = []
     for node in nodes:
-        parameters = overrides.get(node, {})
+        parameters = dict(overrides.get(node, {}))
         if node in ROBOT_NODES:
             planned += [PlannedNode(f"{robot}/{node}" if robot else node, node, robot, dict(parameters))
                         for robot in names]

@@ -136,14 +136,14 @@ def plot_value_surface(value_fn: Callable[[np.ndarray], np.ndarray], *, w_hat: S
     -------
     Path of the written PNG.
     """
-    w_hat = np.asarray(w_hat, dtype=np.float64)
-    if w_hat.shape != (2,) or not np.isfinite(w_hat).all():
-        raise InvalidInputError(f"w_hat must be 2 finite values (v_r, w_r), got {w_hat.tolist()!r}")
+    reference = np.asarray(w_hat, dtype=np.float64)
+    if reference.shape != (2,) or not np.isfinite(reference).all():
+        raise InvalidInputError(f"w_hat must be 2 finite values (v_r, w_r), got {reference.tolist()!r}")
     if not (np.isfinite(extent) and extent > 0) or int(resolution) < 2:
         raise InvalidInputError(f"need extent > 0 and resolution >= 2, got {extent!r}, {resolution!r}")
     axis = np.linspace(-extent, extent, int(resolution))
     x1, x2 = np.meshgrid(axis, axis)
-    features = np.column_stack([x1.ravel(), x2.ravel(), np.zeros(x1.size), np.tile(w_hat, (x1.size, 1))])
+    features = np.column_stack([x1.ravel(), x2.ravel(), np.zeros(x1.size), np.tile(reference, (x1.size, 1))])
     values = np.asarray(value_fn(features), dtype=np.float64).reshape(x1.shape)
     if not np.isfinite(values).all():
         raise InvalidInputError("value_fn returned non-finite values on the plotted grid")
@@ -168,7 +168,7 @@ def plot_value_surface(value_fn: Callable[[np.ndarray], np.ndarray], *, w_hat: S
     ax_map.set_title("(b) level sets")
     ax_map.legend(loc="upper right", fontsize=9)
     fig.colorbar(filled, ax=ax_map, label="V [cost units] (both panels)")
-    fig.suptitle(f"Fig. 3: approximate optimal value V(x̂1, x̂2, x̂3 = 0) for w_p = ({w_hat[0]:g} m/s, {w_hat[1]:g} rad/s)")
+    fig.suptitle(f"Fig. 3: approximate optimal value V(x̂1, x̂2, x̂3 = 0) for w_p = ({reference[0]:g} m/s, {reference[1]:g} rad/s)")
     return _save(fig, path)
 
 
@@ -328,7 +328,7 @@ def _bars(summaries) -> np.ndarray:
 
 def _best_per_s(members, s_values) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Lowest mean J of a baseline family at each S: (means, CI half widths, winning labels)."""
-    best = [min(members, key=lambda p, s=s: p.cost_at(s).mean) for s in s_values]
+    best = [min(members, key=lambda p: p.cost_at(s).mean) for s in s_values]
     return (np.array([p.cost_at(s).mean for p, s in zip(best, s_values)]),
             _bars([p.cost_at(s) for p, s in zip(best, s_values)]), [p.label for p in best])
 
@@ -411,7 +411,7 @@ def plot_pareto(result, *, path, title: str | None = None) -> Path:
             half = 1.96 * float(np.std(difference, ddof=1)) / np.sqrt(difference.size) if difference.size > 1 else 0.0
             excess.append((mean, half))
         curves.append((family, style, means, bars, np.array(excess).T))
-    for family, style, means, bars, excess in curves:
+    for family, style, means, bars, excess_ci in curves:
         marker_only = family == "adp"
         kwargs = {"marker": style["marker"], "color": style["color"], "label": style["label"], "capsize": 3,
                   "linestyle": "none" if marker_only else ("-" if family == "optimum" else "--"),
@@ -419,7 +419,7 @@ def plot_pareto(result, *, path, title: str | None = None) -> Path:
                   "markersize": 10 if family == "optimum" else 6}
         ax_cost.errorbar(s_values, means, yerr=bars, **kwargs)
         if family != "optimum":
-            ax_excess.errorbar(s_values, 100 * excess[0], yerr=100 * excess[1], **kwargs)
+            ax_excess.errorbar(s_values, 100 * excess_ci[0], yerr=100 * excess_ci[1], **kwargs)
     ax_excess.axhline(0.0, color="black", linewidth=1.6)
     ax_cost.set_xscale("log")
     ax_cost.set_yscale("log")

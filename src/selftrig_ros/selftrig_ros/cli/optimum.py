@@ -96,8 +96,8 @@ def run(args: argparse.Namespace) -> int:
     report["spacing_study"] = spacing
     if args.episodes:
         bound = solution.tau_max_value
-        rules = {"tau_max": lambda x: np.full(x.shape[0], bound)}
-        rules |= {f"periodic_{period:g}": (lambda x, period=period: np.full(x.shape[0], period)) for period in periods}
+        rules = {"tau_max": ro.constant_intervals(bound)}
+        rules |= {f"periodic_{period:g}": ro.constant_intervals(period) for period in periods}
         if value_net is not None:
             adp = AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value_net)
             rules["adp"] = lambda x: adp.intervals(x, np.tile(segment, (x.shape[0], 1)))[0]

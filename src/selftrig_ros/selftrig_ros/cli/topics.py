@@ -25,6 +25,9 @@ class _Arrivals:
     type_name: str
     times: list[float] = field(default_factory=list)
 
+    def record(self, _data) -> None:
+        self.times.append(time.monotonic())
+
     def rate_hz(self) -> float | None:
         if len(self.times) < 2 or self.times[-1] <= self.times[0]:
             return None
@@ -59,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
                         msg_type = message_class(type_name_to_class_path(types[0]))
                     except ValueError:
                         continue  # type not installed here: listed without a rate
-                    node.create_subscription(msg_type, name, lambda _data, e=entry: e.times.append(time.monotonic()),
+                    node.create_subscription(msg_type, name, entry.record,
                                              topic_qos(name, 100, latched_depth=100), raw=True)
             executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -12,11 +12,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping, TypeVar
+from typing import TYPE_CHECKING, Any, Mapping, TypeVar
 
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 
 def _positive(name: str, value: float) -> None:
@@ -221,6 +224,11 @@ class ProblemConfig:
         return dataclasses.asdict(self)
 
 
+def field_default(f: dataclasses.Field) -> Any:
+    """The default of a dataclass field, from its default_factory when it has one."""
+    return f.default_factory() if callable(f.default_factory) else f.default
+
+
 def from_mapping(cls: type[T], mapping: Mapping[str, Any] | None) -> T:
     """Build the dataclass ``cls`` from ``mapping``, recursing into nested dataclass fields.
 
@@ -242,10 +250,8 @@ def from_mapping(cls: type[T], mapping: Mapping[str, Any] | None) -> T:
                           f"(known: {', '.join(fields)})")
     kwargs: dict[str, Any] = {}
     for key, value in mapping.items():
-        default = fields[key].default
-        if default is dataclasses.MISSING:
-            default = fields[key].default_factory()  # type: ignore[misc]
-        if dataclasses.is_dataclass(default):
+        default = field_default(fields[key])
+        if dataclasses.is_dataclass(default) and not isinstance(default, type):
             coerce = getattr(type(default), "coerce", None)
             kwargs[key] = coerce(value) if coerce is not None else from_mapping(type(default), value)
         elif isinstance(default, tuple):

@@ -22,6 +22,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from selftrig_ros.core.config import CostParams, Gains
 
@@ -29,7 +30,7 @@ from selftrig_ros.core.config import CostParams, Gains
 _TWO_PI = 2.0 * np.pi
 
 
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
+def wrap_angle(angle: ArrayLike) -> np.ndarray:
     """Wrap angles to (-pi, pi]."""
     angle = np.asarray(angle, dtype=np.float64)
     # ceil((a - pi) / 2 pi) turns pi into 0 turns and -pi into -1, hence (-pi, pi]; np.mod

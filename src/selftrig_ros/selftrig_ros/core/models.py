@@ -194,7 +194,7 @@ def assemble_cost_bank(paths: Iterable[Path]):
                 raise ModelFileError(f"{path} was trained for another {section} than {first_path}: {section}.{key} "
                                      f"{ours.get(key)!r} against {theirs.get(key)!r}")
     knots = [cost for cost, *_ in members]
-    settings = CostBankSettings(knots=knots, members=[approximator.config() for _, _, approximator, _ in members])
+    settings = CostBankSettings(knots=tuple(knots), members=tuple(approximator.config() for _, _, approximator, _ in members))
     domain = from_mapping(Domain, members[0][2].config()["domain"])
     bank = CostBankApproximator(settings, domain, [approximator for _, _, approximator, _ in members])
     card = {

@@ -50,7 +50,7 @@ from selftrig_ros.core.errors import ConfigError, ConfigTypeError
 from selftrig_ros.core.evaluation import Summary, _json_safe, evaluate, summarise
 from selftrig_ros.core.model import control_law, flow
 from selftrig_ros.core.policies import AdpPolicy, EventPolicy, PeriodicPolicy, TauMaxPolicy
-from selftrig_ros.core.reference_optimum import ClosedLoopResult, GridSpec, segment_closed_loop, solve
+from selftrig_ros.core.reference_optimum import ClosedLoopResult, GridSpec, constant_intervals, segment_closed_loop, solve
 from selftrig_ros.core.simulation import CASE_STUDY_INITIAL_ERROR, EpisodeConfig
 from selftrig_ros.core.validation import as_batch
 
@@ -356,7 +356,9 @@ def pareto_sweep(
         return lambda states: policy.intervals(states, np.tile(w_hat, (states.shape[0], 1)))[0]
 
     runs: dict[str, ClosedLoopResult] = {}
-    optimum_points, adp_points, solves = [], [], []
+    optimum_points: list[ParetoPoint] = []
+    adp_points: list[ParetoPoint] = []
+    solves: list[dict] = []
     previous = None
     for s in config.s_values:
         problem_s = with_sampling_cost(problem, s)
@@ -378,18 +380,18 @@ def pareto_sweep(
             report(f"adp S={s:g}")
 
     baseline_points = []
-    runs["tau_max"] = closed_loop(lambda states: np.full(states.shape[0], bound))
+    runs["tau_max"] = closed_loop(constant_intervals(bound))
     baseline_points.append(_point("tau_max", math.nan, "tau_max", runs["tau_max"], config.s_values))
     report("tau_max")
     for period in config.periods:
         label = f"periodic_T={period:g}"
-        runs[label] = closed_loop(lambda states, tau=min(period, bound): np.full(states.shape[0], tau))
+        runs[label] = closed_loop(constant_intervals(min(period, bound)))
         baseline_points.append(_point("periodic", period, label, runs[label], config.s_values))
         report(label)
     for sigma in config.event_sigmas:
         label = f"event_sigma={sigma:g}"
         rule = EventPolicy(problem=problem, tau_max=tau_max, sigma=sigma, epsilon=config.event_epsilon)
-        runs[label] = closed_loop(lambda states, rule=rule: event_intervals(
+        runs[label] = closed_loop(lambda states: event_intervals(
             rule, problem, tau_max, states, np.tile(w_hat, (states.shape[0], 1))))
         baseline_points.append(_point("event", sigma, label, runs[label], config.s_values))
         report(label)

@@ -38,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -101,7 +102,7 @@ def systematic_indices(weights, offset: float) -> np.ndarray:
     return _indices_at(array, (offset + np.arange(array.size)) / array.size)
 
 
-def stratified_indices(weights, uniforms: np.ndarray) -> np.ndarray:
+def stratified_indices(weights, uniforms) -> np.ndarray:
     """Stratified resampling with given draws: positions (uniforms[k] + k) / N.
 
     Same positions and selection rule as ``filterpy.monte_carlo.stratified_resample`` with
@@ -169,7 +170,7 @@ class FilterSettings:
     reinit_log_likelihood: float = -18.0
 
     def __post_init__(self) -> None:
-        count = self.n_particles
+        count: object = self.n_particles
         if isinstance(count, float) and count.is_integer():
             count = int(count)
             object.__setattr__(self, "n_particles", count)
@@ -223,7 +224,7 @@ class _PreparedPrediction:
     tau: float
     particles: np.ndarray
     log_weights: np.ndarray
-    rng_state: dict
+    rng_state: Mapping[str, Any]
 
     def matches(self, u: np.ndarray, w_hat: np.ndarray, tau: float) -> bool:
         return bool(np.array_equal(self.u, u) and np.array_equal(self.w_hat, w_hat) and self.tau == float(tau))
@@ -323,10 +324,9 @@ class ParticleFilter:
         u_vec = self._as_vector(u, 2, "u")
         w_hat_vec = self._as_vector(w_hat, 2, "w_hat")
         tau_vec = as_intervals(tau, 1)
-        self._require_particles()
-        before = (self._particles, self._log_weights, self._rng.bit_generator.state)
+        before = (self._require_particles(), self._log_weights, self._rng.bit_generator.state)
         self._propagate(u_vec, w_hat_vec, tau_vec)
-        prepared = _PreparedPrediction(u=u_vec, w_hat=w_hat_vec, tau=float(tau_vec[0]), particles=self._particles,
+        prepared = _PreparedPrediction(u=u_vec, w_hat=w_hat_vec, tau=float(tau_vec[0]), particles=self._require_particles(),
                                        log_weights=self._log_weights, rng_state=self._rng.bit_generator.state)
         self._particles, self._log_weights, self._rng.bit_generator.state = before
         if self._prepared is not None:
@@ -338,7 +338,7 @@ class ParticleFilter:
             self.resample()
         e_w = self._rng.uniform(-self._e_w_half, self._e_w_half, size=(self._n, 2))
         self._particles = flow(
-            self._particles,
+            self._require_particles(),
             np.broadcast_to(u_vec, (self._n, 2)),
             w_hat_vec - e_w,
             np.broadcast_to(tau_vec, (self._n,)),
@@ -475,8 +475,9 @@ class ParticleFilter:
 
     def _summarise(self, *, reinitialised: bool) -> Estimate:
         weights = np.exp(self._log_weights)
-        mean = self._circular_mean(self._particles, weights)
-        residual = self._residuals(self._particles, mean)
+        particles = self._require_particles()
+        mean = self._circular_mean(particles, weights)
+        residual = self._residuals(particles, mean)
         second_moment = (residual * weights[:, None]).T @ residual
         covariance = 0.5 * (second_moment + second_moment.T)  # exact symmetry despite rounding
         mean.flags.writeable = False

@@ -22,7 +22,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-from selftrig_ros.core.config import ProblemConfig, TauMaxSpec, from_mapping
+from selftrig_ros.core.config import ProblemConfig, TauMaxSpec, field_default, from_mapping
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError
 from selftrig_ros.core.paths import default_problems_dir
 
@@ -107,7 +107,7 @@ def _check_key(path: tuple[str, ...], key: str) -> None:
             known = ", ".join(fields) if fields else "none (not a block)"
             raise ConfigError(f"unknown problem key {key!r} (known{' under ' + where if where else ''}: {known})")
         field = fields[part]
-        default = field.default if field.default is not dataclasses.MISSING else field.default_factory()
+        default = field_default(field)
         cls = type(default) if dataclasses.is_dataclass(default) else None
 
 

@@ -464,7 +464,7 @@ def compare_to_reference(problem: ProblemConfig, tau_max, value_fn_net: ValueFun
     policies: dict[str, tuple[np.ndarray, np.ndarray]] = {
         "tau_max": (np.full(spec.size, bound), np.full(states.shape[0], bound)),
     }
-    rules = {"grid": GridPolicy(problem=problem, tau_max=tau_max, solution=solution)}
+    rules: dict[str, GridPolicy | AdpPolicy] = {"grid": GridPolicy(problem=problem, tau_max=tau_max, solution=solution)}
     if value_fn_net is not None:
         rules["adp"] = AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value_fn_net)
     for name, rule in rules.items():
@@ -704,6 +704,11 @@ def decision_margins(problem: ProblemConfig, tau_max, solution: GridSolution, *,
         "sampling_cost": problem.cost.sampling_cost,
         "rise": rise,
     }
+
+
+def constant_intervals(tau: float) -> Callable[[np.ndarray], np.ndarray]:
+    """The interval rule of periodic sampling: states (N, 3) -> (N,) intervals, all ``tau`` [s]."""
+    return lambda states: np.full(states.shape[0], tau)
 
 
 def closed_loop_comparison(problem: ProblemConfig, tau_max, solution: GridSolution, policies: dict[str, Callable], *,

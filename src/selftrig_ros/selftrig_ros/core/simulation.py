@@ -192,13 +192,16 @@ def episode_streams(seed: int | Sequence[int]) -> dict[str, np.random.Generator]
 
     ``seed`` is a non-negative int or a sequence of them (e.g. ``(base_seed, episode)``).
     """
-    values = [seed] if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) else seed
+    invalid = ConfigError(f"seed must be an int >= 0 or a sequence of them, got {seed!r}")
+    if isinstance(seed, bool):
+        raise invalid
+    values = [seed] if isinstance(seed, (int, np.integer)) else seed
     try:
         entropy = [int(v) for v in values]
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"seed must be an int >= 0 or a sequence of them, got {seed!r}") from exc
+        raise invalid from exc
     if not entropy or any(v < 0 for v in entropy) or any(isinstance(v, bool) for v in values):
-        raise ConfigError(f"seed must be an int >= 0 or a sequence of them, got {seed!r}")
+        raise invalid
     children = np.random.SeedSequence(entropy).spawn(len(STREAMS))
     return {name: np.random.default_rng(child) for name, child in zip(STREAMS, children)}
 
@@ -262,17 +265,19 @@ def simulate_episode(*, problem: ProblemConfig, policy: Policy, config: EpisodeC
         x_true = tracking_error(pose[None, :], pose_r2)[0]
         transmission = sensor.sample(pose[None, :], pose_r2, w_true)
         lost = transmission is None
-        if w_hat is None and lost:
+        measurement = None if transmission is None else transmission.measurement
+        w_measured = None if transmission is None else transmission.reference_measurement
+        if w_hat is None and w_measured is None:
             estimate, tau, tau_max = nan3, config.initial_retry, math.nan
         else:
-            measurement = None if lost else transmission.measurement
             if w_hat is None:
                 estimate = particle_filter.initialise(measurement).mean
             else:
                 # Predict with what the controller held since the previous attempt, then update.
                 estimate = particle_filter.step(u, w_hat, t - previous_t, measurement).mean
-            if not lost:
-                w_hat = transmission.reference_measurement
+            if w_measured is not None:
+                w_hat = w_measured
+            assert w_hat is not None  # the branch above took the case of no reference yet
             if observer is not None:
                 observer(particle_filter, w_hat)
             decision = policy.decide(estimate, w_hat)
@@ -281,8 +286,8 @@ def simulate_episode(*, problem: ProblemConfig, policy: Policy, config: EpisodeC
             tau = tau_max if lost else float(decision.tau)
         for key, value in (("t", t), ("pose", pose), ("u", u), ("lost", lost), ("x", x_true), ("estimate", estimate),
                            ("tau", tau), ("tau_max", tau_max),
-                           ("nu", nan3 if lost else _wrapped_difference(transmission.measurement, x_true)),
-                           ("n_w", nan2 if lost else transmission.reference_measurement - w_true)):
+                           ("nu", nan3 if measurement is None else _wrapped_difference(measurement, x_true)),
+                           ("n_w", nan2 if w_measured is None else w_measured - w_true)):
             rows[key].append(value)
         pose = advance_pose(pose[None, :], u[None, :], np.array([tau]))[0]
         previous_t, t = t, t + tau

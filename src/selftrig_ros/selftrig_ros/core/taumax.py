@@ -122,7 +122,9 @@ _INPUT_MATRIX = np.array([[-1.0, 0.0], [0.0, 0.0], [0.0, -1.0]])
 class TauMaxProvider(Protocol):
     """Maps transmitted reference velocities to a stabilising bound on the interval."""
 
-    name: str
+    @property
+    def name(self) -> str:
+        """The provider's name in a tau_max spec (mati, lmi, constant)."""
 
     def __call__(self, w_hat: np.ndarray) -> np.ndarray:
         """(N, 2) transmitted (v_r, w_r) -> (N,) tau_max [s], always >= problem.tau_min."""
@@ -251,7 +253,7 @@ def uniform_transitions(parameters: np.ndarray, gains: Gains, start: float, step
 # Grid of reference velocities and the uncertainty set of a node
 
 
-def reference_grid(domain: Domain, shape: tuple[int, int] = DEFAULT_GRID_SHAPE) -> tuple[np.ndarray, np.ndarray]:
+def reference_grid(domain: Domain, shape: tuple[int, ...] = DEFAULT_GRID_SHAPE) -> tuple[np.ndarray, np.ndarray]:
     """Uniform node axes (v_axis (n_v,), w_axis (n_w,)) over the Domain box of transmitted w_hat."""
     if len(shape) != 2 or min(shape) < 2:
         raise ConfigError(f"grid shape must be two sizes >= 2, got {shape!r}")

@@ -291,11 +291,7 @@ class _BaselinedValue:
     def fit_quadratic(self, features: np.ndarray, targets: np.ndarray) -> float:
         """The inner approximator's least-squares solve on the excess (kind quadratic_residual only)."""
         features = as_batch(features, self._width, self._feature_name)
-        solve = getattr(self.inner, "fit_quadratic", None)
-        if solve is None:
-            raise ConfigError(f"evaluation_fit least_squares needs an approximator with a quadratic part "
-                              f"(kind quadratic_residual), not {self.inner.kind!r}")
-        return solve(features, np.asarray(targets, dtype=np.float64) - self._floor(features))
+        return _fit_quadratic(self.inner, features, np.asarray(targets, dtype=np.float64) - self._floor(features))
 
     def state_dict(self):
         return self.inner.state_dict()
@@ -445,8 +441,9 @@ def _sample_references(rng: np.random.Generator, count: int, domain, config: Tra
         v_r = np.clip(points[:, 0] + offsets[:, 0], *domain.v_r_range)
         w_r = np.clip(points[:, 1] + offsets[:, 1], *domain.w_r_range)
     else:
-        v_r = rng.uniform(*domain.v_r_range, count)
-        w_r = rng.uniform(*domain.w_r_range, count)
+        (v_lo, v_hi), (w_lo, w_hi) = domain.v_r_range, domain.w_r_range
+        v_r = rng.uniform(v_lo, v_hi, count)
+        w_r = rng.uniform(w_lo, w_hi, count)
     return np.column_stack([v_r, w_r])
 
 
@@ -564,9 +561,8 @@ def train_value_function(
     backups = _Backups(problem, tau_max, config.bellman)
     probe = with_sampling_costs(rng, sample_states(rng, config.probe_states, problem, config),
                                 config.sampling_cost_range, config.cost_groups)
-    predict = value.predict_conditioned if conditioned else value.predict
-    state = {"step": 0, "below": 0, "elapsed": 0.0, "history": {"change": [], "loss": [], "intervals": []},
-             "properties": []}
+    predict = value.predict_conditioned if isinstance(value, SamplingCostConditionedValue) else value.predict
+    state = _TrainingState()
     if resume:
         if checkpoint is None or not checkpoint.exists():
             raise ModelFileError(f"cannot resume: no checkpoint at {checkpoint}")
@@ -575,13 +571,13 @@ def train_value_function(
     policy: ValueApproximator | None = None  # the frozen copy whose greedy intervals are evaluated
     twin = (with_baseline(make_approximator(approximator_config, domain=problem.domain, rng=rng), config.baseline,
                           operator) if config.double_estimator else None)
-    started = time.perf_counter() - state["elapsed"]
+    started = time.perf_counter() - state.elapsed
     change = math.inf
-    while state["step"] < config.max_steps and state["below"] < config.patience:
+    while state.step < config.max_steps and state.below < config.patience:
         features = with_sampling_costs(rng, sample_states(rng, config.batch_size, problem, config),
                                        config.sampling_cost_range, config.cost_groups)
-        evaluating = state["step"] < config.evaluation_steps
-        improving_step = state["step"] - config.evaluation_steps
+        evaluating = state.step < config.evaluation_steps
+        improving_step = state.step - config.evaluation_steps
         if config.improve_every and not evaluating and (policy is None or improving_step % config.improve_every == 0):
             # Policy improvement: freeze the intervals the next improve_every targets are valued at.
             policy = value.clone()
@@ -589,7 +585,7 @@ def train_value_function(
             targets = backups(features, twin, policy_value=value)[0]
         else:
             targets = backups(features, value, evaluate_tau_max=evaluating, policy_value=policy)[0]
-        schedule_step = state["step"] - (0 if evaluating else config.evaluation_steps)
+        schedule_step = state.step - (0 if evaluating else config.evaluation_steps)
         if twin is not None:
             twin_features = with_sampling_costs(rng, sample_states(rng, config.batch_size, problem, config),
                                                 config.sampling_cost_range, config.cost_groups)
@@ -600,45 +596,45 @@ def train_value_function(
                 twin.fit_step(twin_features, twin_targets)
         solving = evaluating and config.evaluation_fit == "least_squares"
         # The Desired Properties probe single-S networks (5 features) only.
-        measure = not conditioned and not solving and (state["step"] + 1) % config.properties_every == 0
+        measure = not conditioned and not solving and (state.step + 1) % config.properties_every == 0
         value.set_step_scale(1.0 / (1.0 + schedule_step / config.step_decay))
         before = value.clone() if measure else None
         if solving:
             loss = float(np.mean((predict(features) - targets) ** 2))
-            value.fit_quadratic(features, targets)
+            _fit_quadratic(value, features, targets)
         else:
             loss = value.fit_step(features, targets)
             for _ in range(config.fits_per_step - 1):
                 value.fit_step(features, targets)
-        if measure:
-            state["properties"].append(desired_properties(before, value, features[0], float(targets[0]),
+        if before is not None:
+            state.properties.append(desired_properties(before, value, features[0], float(targets[0]),
                                                           domain=problem.domain, rng=rng))
         current = predict(probe)
         change = float(np.max(np.abs(current - previous)))
         previous = current
         if config.stopping == "value_change":
-            state["below"] = state["below"] + 1 if change < config.epsilon and not evaluating else 0
+            state.below = state.below + 1 if change < config.epsilon and not evaluating else 0
         elif not evaluating and (schedule_step + 1) % config.check_every == 0:
             percentiles = _interval_percentiles(probe, backups(probe, value)[1])
-            checks = state["history"]["intervals"]
+            checks = state.history["intervals"]
             moved = np.max(np.abs(percentiles - np.asarray(checks[-1][1:]))) if checks else math.inf
-            checks.append([state["step"] + 1, *(float(v) for v in percentiles)])
-            state["below"] = state["below"] + 1 if moved < config.interval_tolerance else 0
-        state["step"] += 1
-        state["history"]["change"].append(change)
-        state["history"]["loss"].append(float(loss))
-        if checkpoint is not None and state["step"] % config.checkpoint_every == 0:
-            state["elapsed"] = time.perf_counter() - started
+            checks.append([state.step + 1, *(float(v) for v in percentiles)])
+            state.below = state.below + 1 if moved < config.interval_tolerance else 0
+        state.step += 1
+        state.history["change"].append(change)
+        state.history["loss"].append(float(loss))
+        if checkpoint is not None and state.step % config.checkpoint_every == 0:
+            state.elapsed = time.perf_counter() - started
             _save_training_state(checkpoint, value, rng, config, state)
         if progress is not None:
-            progress(state["step"], change, float(loss))
+            progress(state.step, change, float(loss))
     wall_time = time.perf_counter() - started
     residual_value, tau_ratio = backups(probe, value)
     gap = residual_value - predict(probe)
     return TrainingResult(
         approximator=value,
-        converged=state["below"] >= config.patience,
-        steps=state["step"],
+        converged=state.below >= config.patience,
+        steps=state.step,
         wall_time=wall_time,
         final_change=change,
         bellman_residual={
@@ -652,22 +648,43 @@ def train_value_function(
                 "p90": float(np.percentile(tau_ratio, 90)),
             },
         },
-        desired_properties=_summarise_properties(state["properties"]),
-        history=state["history"],
+        desired_properties=_summarise_properties(state.properties),
+        history=state.history,
     )
 
 
-def _save_training_state(path: Path, value: ValueApproximator, rng: np.random.Generator, config: TrainingConfig, state: dict) -> None:
+@dataclass
+class _TrainingState:
+    """Where a run stands; a resumable checkpoint saves it."""
+
+    step: int = 0
+    below: int = 0  # consecutive checks inside the stopping rule's tolerance
+    elapsed: float = 0.0  # wall seconds of the run so far, over resumptions
+    history: dict[str, list] = field(default_factory=lambda: {"change": [], "loss": [], "intervals": []})
+    properties: list[dict] = field(default_factory=list)  # Desired Properties measurements
+
+
+def _fit_quadratic(value: ValueApproximator, features: np.ndarray, targets: np.ndarray) -> float:
+    """The least-squares solve of a value with a quadratic part (evaluation_fit least_squares)."""
+    solve = getattr(value, "fit_quadratic", None)
+    if solve is None:
+        raise ConfigError(f"evaluation_fit least_squares needs an approximator with a quadratic part "
+                          f"(kind quadratic_residual), not {value.kind!r}")
+    return solve(features, targets)
+
+
+def _save_training_state(path: Path, value: ValueApproximator, rng: np.random.Generator, config: TrainingConfig,
+                         state: _TrainingState) -> None:
     payload = {
         "kind": "selftrig-training-state",
         "config": jsonable(config.to_dict()),
         "approximator": value.state_dict(),
         "rng": jsonable(rng.bit_generator.state),
-        "step": state["step"],
-        "below": state["below"],
-        "elapsed": state["elapsed"],
-        "history": state["history"],
-        "properties": [jsonable(p) for p in state["properties"]],
+        "step": state.step,
+        "below": state.below,
+        "elapsed": state.elapsed,
+        "history": state.history,
+        "properties": [jsonable(p) for p in state.properties],
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -675,7 +692,8 @@ def _save_training_state(path: Path, value: ValueApproximator, rng: np.random.Ge
     tmp.replace(path)
 
 
-def _load_training_state(path: Path, value: ValueApproximator, rng: np.random.Generator, config: TrainingConfig) -> dict:
+def _load_training_state(path: Path, value: ValueApproximator, rng: np.random.Generator,
+                         config: TrainingConfig) -> _TrainingState:
     try:
         payload = torch.load(path, weights_only=True)
     except Exception as exc:  # torch raises many types for corrupt files; report them as one
@@ -686,7 +704,7 @@ def _load_training_state(path: Path, value: ValueApproximator, rng: np.random.Ge
         raise ModelFileError(f"{path} was written with a different training configuration; start afresh or pass the same arguments")
     value.load_state_dict(payload["approximator"])
     rng.bit_generator.state = payload["rng"]
-    return {key: payload[key] for key in ("step", "below", "elapsed", "history", "properties")}
+    return _TrainingState(**{f.name: payload[f.name] for f in dataclasses.fields(_TrainingState)})
 
 
 def jsonable(value: Any) -> Any:

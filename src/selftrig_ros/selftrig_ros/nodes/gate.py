@@ -65,26 +65,32 @@ class MessageGate:
         self._diagnostics.received(topic)
         values = tuple(values)
         if not all(math.isfinite(v) for v in values):
-            return self.reject(topic, "non_finite", f"non-finite value in {values}")
+            self.reject(topic, "non_finite", f"non-finite value in {values}")
+            return None
         if any(abs(v) > MAX_ABS_VALUE for v in values):
-            return self.reject(topic, "out_of_range", f"a value exceeds {MAX_ABS_VALUE:g} in magnitude: {values}")
+            self.reject(topic, "out_of_range", f"a value exceeds {MAX_ABS_VALUE:g} in magnitude: {values}")
+            return None
         if frame is not None and header.frame_id != frame:
-            return self.reject(topic, "wrong_frame", f"frame_id {header.frame_id!r}, expected {frame!r}")
+            self.reject(topic, "wrong_frame", f"frame_id {header.frame_id!r}, expected {frame!r}")
+            return None
         stamp = stamp_ns(header.stamp)
         now = self._now_ns()
         if not allow_future and stamp - now > self.max_future_ns:
-            return self.reject(topic, "future_stamp",
-                               f"stamp {stamp / NS_PER_S:.6f} s is ahead of the clock {now / NS_PER_S:.6f} s")
+            self.reject(topic, "future_stamp",
+                        f"stamp {stamp / NS_PER_S:.6f} s is ahead of the clock {now / NS_PER_S:.6f} s")
+            return None
         if self.max_age_ns > 0 and now - stamp > self.max_age_ns:
-            return self.reject(topic, "stale_stamp",
-                               f"stamp {stamp / NS_PER_S:.6f} s is older than {self.max_age_ns / NS_PER_S:g} s "
-                               f"at clock {now / NS_PER_S:.6f} s")
-        last, clock_then = self._last_ns.get(topic, (None, None))
-        if last is not None and stamp < last:
+            self.reject(topic, "stale_stamp",
+                        f"stamp {stamp / NS_PER_S:.6f} s is older than {self.max_age_ns / NS_PER_S:g} s "
+                        f"at clock {now / NS_PER_S:.6f} s")
+            return None
+        last, clock_then = self._last_ns.get(topic, (stamp, now))
+        if stamp < last:
             # Compare clock with clock, not with the stamp: schedules are stamped in the future.
             if now >= clock_then:
-                return self.reject(topic, "out_of_order", f"stamp {stamp / NS_PER_S:.6f} s is earlier than the "
-                                   f"last accepted {last / NS_PER_S:.6f} s while the clock did not go back")
+                self.reject(topic, "out_of_order", f"stamp {stamp / NS_PER_S:.6f} s is earlier than the "
+                            f"last accepted {last / NS_PER_S:.6f} s while the clock did not go back")
+                return None
             self._diagnostics.count("time_resets")
             self._node.get_logger().warning(
                 f"{topic}: time went backwards ({last / NS_PER_S:.6f} s -> {stamp / NS_PER_S:.6f} s); resetting")
@@ -95,6 +101,5 @@ class MessageGate:
         return stamp
 
     def reject(self, topic: str, reason: str, detail: str) -> None:
-        """Count a reject of ``topic`` for ``reason`` and log it (throttled); returns None."""
+        """Count a reject of ``topic`` for ``reason`` and log it (throttled)."""
         self._diagnostics.rejected(topic, reason, detail)
-        return None

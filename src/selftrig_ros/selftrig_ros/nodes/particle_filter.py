@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import Pose, PoseArray, PoseWithCovarianceStamped, TwistStamped, Vector3Stamped
 from rclpy.clock import Clock, ClockType
+from rclpy.timer import Timer
 from std_msgs.msg import Header
 
 from selftrig_ros.core.config import ProblemConfig
@@ -117,7 +118,7 @@ class ParticleFilterNode(ConfiguredNode):
         self.create_subscription(Header, TRANSMISSION_LOST, self._on_lost, topic_qos(TRANSMISSION_LOST))
         self.create_subscription(TwistStamped, CMD_VEL, self._on_cmd, topic_qos(CMD_VEL))
         self.create_subscription(Header, NEXT_TRANSMISSION, self._on_schedule, topic_qos(NEXT_TRANSMISSION))
-        self._retry_timer = None
+        self._retry_timer: Timer | None = None
         self.readiness = Readiness(self, diagnostics=self.diagnostics)
 
     def check_parameters(self, config: FilterParams) -> None:
@@ -137,8 +138,7 @@ class ParticleFilterNode(ConfiguredNode):
     def _reset(self, _topic: str) -> None:
         self._pending: dict[int, np.ndarray | None] = {}  # stamp -> y_hat, None for a lost transmission
         self._references: dict[int, np.ndarray] = {}  # w_hat_p of transmissions not yet processed
-        self._initialised = False
-        self._last_stamp: int | None = None
+        self._last_stamp: int | None = None  # None until the filter is initialised
         self._w_hat_prev: np.ndarray | None = None  # w_hat_p of the interval after _last_stamp
         self._reference_due: int | None = None  # stamp of the w_hat_p that _w_hat_prev still waits for
         self._command = (-1, np.zeros(2))
@@ -194,7 +194,7 @@ class ParticleFilterNode(ConfiguredNode):
         filter adopts the prediction only if the next transmission comes exactly as scheduled.
         """
         last = self._last_stamp
-        if (not self._initialised or self._pending or self._schedule_ns <= last or not self._inputs_ready()
+        if (last is None or self._pending or self._schedule_ns <= last or not self._inputs_ready()
                 or self._prepared_for == self._schedule_ns):
             return
         self._prepared_for = self._schedule_ns
@@ -210,12 +210,13 @@ class ParticleFilterNode(ConfiguredNode):
 
     def _inputs_ready(self) -> bool:
         """The command and w_hat_p of the interval after the last transmission have arrived."""
-        return self._command[0] >= self._last_stamp and self._reference_due is None
+        last = self._last_stamp
+        return last is not None and self._command[0] >= last and self._reference_due is None
 
     def _process(self) -> None:
         while self._pending:
             stamp = min(self._pending)
-            if self._initialised and not self._inputs_ready():
+            if self._last_stamp is not None and not self._inputs_ready():
                 now = time.monotonic()
                 self._ready_since = self._ready_since or now
                 remaining = self.config.command_wait - (now - self._ready_since)
@@ -237,19 +238,19 @@ class ParticleFilterNode(ConfiguredNode):
             self._retry_timer = self.create_timer(seconds, self._retry, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _retry(self) -> None:
-        self.destroy_timer(self._retry_timer)
+        if self._retry_timer is not None:
+            self.destroy_timer(self._retry_timer)
         self._retry_timer = None
         self._process()
 
     def _filter_step(self, stamp: int, y_hat: np.ndarray | None) -> None:
         started = time.perf_counter()
         lost = y_hat is None
-        if not self._initialised or self._w_hat_prev is None:  # no interval input can be predicted with
+        if self._last_stamp is None or self._w_hat_prev is None:  # no interval input can be predicted with
             if lost:
                 self.diagnostics.count("lost_before_initialisation")
                 return
             estimate = self._filter.initialise(y_hat)
-            self._initialised = True
         else:
             tau = (stamp - self._last_stamp) / NS_PER_S
             estimate = self._filter.step(self._command[1], self._w_hat_prev, tau, y_hat)
@@ -271,7 +272,7 @@ class ParticleFilterNode(ConfiguredNode):
 
     def _adopt_reference(self) -> None:
         """Take w_hat_p of the last transmission if it came before its measurement."""
-        w_hat = self._references.get(self._reference_due)
+        w_hat = None if self._reference_due is None else self._references.get(self._reference_due)
         if w_hat is not None:
             self._w_hat_prev, self._reference_due = w_hat, None
 

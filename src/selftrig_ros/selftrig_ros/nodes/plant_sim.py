@@ -363,6 +363,7 @@ class SimulatedRobot:
 
     def _reference_pose_now(self) -> tuple[np.ndarray, np.ndarray]:
         """R2's pose at the current sim time, extrapolated along the latest sample's arc, and its twist."""
+        assert self.references.latest is not None, "a transmission waits for the first reference sample"
         stamp, pose, twist = self.references.latest
         dt = (self.plant.t_ns - stamp) / NS_PER_S
         return advance_pose(pose[None, :], twist[None, :], np.array([dt]))[0], twist

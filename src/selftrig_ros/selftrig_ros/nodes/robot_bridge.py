@@ -38,6 +38,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
+from rclpy.timer import Timer
 from std_msgs.msg import Header
 
 from selftrig_ros.core.model import advance_pose, tracking_error
@@ -103,7 +104,7 @@ class RobotBridge(ConfiguredNode):
         # transmissions on one timer of the node clock (sim or wall), re-armed at each event.
         self._startup_timer = self.create_timer(STARTUP_PERIOD, self._startup,
                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._timer = None
+        self._timer: Timer | None = None  # created when the run starts
         self.readiness = Readiness(self, diagnostics=self.diagnostics, coordinator=True)
 
     # ------------------------------------------------------------------ subscriptions
@@ -144,7 +145,7 @@ class RobotBridge(ConfiguredNode):
         if self.readiness.state != RUNNING:
             self._startup_schedule = self._startup_schedule or stamp == 0
             return
-        if stamp <= self._last_tx:
+        if self._last_tx is not None and stamp <= self._last_tx:
             self._gate.reject(NEXT_TRANSMISSION, "not_after_last_transmission", f"stamp {stamp / NS_PER_S:.6f} s")
             return
         self._schedule = stamp
@@ -157,10 +158,12 @@ class RobotBridge(ConfiguredNode):
 
     def _arm(self, at_ns: int) -> None:
         """Fire :meth:`_tick` at clock time ``at_ns`` (at once when it has passed)."""
+        assert self._timer is not None, "armed before the run started"
         self._timer.timer_period_ns = max(at_ns - self._now(), 1)
         self._timer.reset()
 
     def _tick(self) -> None:
+        assert self._last_tx is not None, "the run starts with a transmission"
         now = self._now()
         due = self._schedule if self._schedule is not None else self._last_tx + round(
             self.config.fallback_interval * NS_PER_S)
@@ -195,6 +198,7 @@ class RobotBridge(ConfiguredNode):
     def _transmit(self, t_i: int, *, scheduled: bool) -> None:
         self._last_tx, self._schedule = t_i, None
         self._arm(t_i + round(self.config.fallback_interval * NS_PER_S))
+        assert self._odometry is not None and self._references.latest is not None, "start-up waits for both"
         odom_stamp, robot_pose, robot_twist = self._odometry
         if (t_i - odom_stamp) > self.config.odom_max_age * NS_PER_S:
             self.diagnostics.count("stale_odometry")

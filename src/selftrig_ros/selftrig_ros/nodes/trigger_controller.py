@@ -31,7 +31,7 @@ from std_msgs.msg import Header
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ModelFileError
-from selftrig_ros.core.policies import held_input, make_policy
+from selftrig_ros.core.policies import Policy, held_input, make_policy
 from selftrig_ros.nodes.gate import MessageGate
 from selftrig_ros.nodes.messages import (
     NS_PER_S,
@@ -153,7 +153,8 @@ class TriggerController(ConfiguredNode):
         super().__init__("trigger_controller", ControllerParams, **node_kwargs)
         cfg = self.config
         self._problem = cfg.problem_config(explicit_parameters(self))
-        self._pending_policy = None
+        # Validated in the on-set callback, applied in the post-set one.
+        self._pending_policy: tuple[ControllerParams, ProblemConfig, Policy] | None = None
         self.policy, fallback_reason = build_policy(cfg, self._problem)
         self.diagnostics.set_status("policy", self.policy.name)
         self.diagnostics.set_status("sampling_cost", f"{self._problem.cost.sampling_cost:g}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Mapping, Protocol, runtime_checkable
+from typing import Any, Mapping, Protocol, dataclass_transform, runtime_checkable
 
 import numpy as np
 import torch
@@ -189,7 +189,10 @@ def _domain_dict(domain: Domain) -> dict[str, Any]:
             for key, value in dataclasses.asdict(domain).items()}
 
 
-_settings = dataclasses.dataclass(frozen=True, kw_only=True)
+@dataclass_transform(frozen_default=True, kw_only_default=True)
+def _settings(cls: type) -> type:
+    """Settings classes: frozen, keyword-only dataclasses (the decorator type checkers see as one)."""
+    return dataclasses.dataclass(frozen=True, kw_only=True)(cls)
 
 
 def _settings_from_config(cls: type, kind: str, options: Mapping[str, Any]):
@@ -249,6 +252,12 @@ class _TorchParameters:
     """Protocol plumbing of the approximators whose parameters are named torch tensors
     (``self._params``) trained by one optimizer (``self._optimizer``, learning rate
     ``self.settings.lr``)."""
+
+    kind: str
+    settings: Any  # the approximator's settings dataclass (it has ``lr``)
+    _params: dict[str, torch.Tensor]
+    _optimizer: torch.optim.Optimizer
+    _step_scale: float
 
     def _shapes(self) -> dict[str, tuple[int, ...]]:
         return {key: tuple(tensor.shape) for key, tensor in self._params.items()}

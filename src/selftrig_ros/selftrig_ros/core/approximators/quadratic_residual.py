@@ -276,11 +276,11 @@ class QuadraticResidualApproximator(_TorchParameters):
         """
         x = self._clipped(features)
         target_array = _as_targets(targets, x.shape[0])
-        window, z, phi, segment, knot_weights = self._terms(x)
+        window_np, z_np, phi_np, segment, knot_weights_np = self._terms(x)
         groups = [(index, torch.from_numpy(np.arange(x.shape[0])[rows]))
                   for index, rows in self._segment_rows(segment)]
         offsets = torch.from_numpy(self._offsets(x, segment))
-        window, z, phi, knot_weights = (torch.from_numpy(a) for a in (window, z, phi, knot_weights))
+        window, z, phi, knot_weights = (torch.from_numpy(a) for a in (window_np, z_np, phi_np, knot_weights_np))
         target = torch.from_numpy(target_array)
         weights = torch.from_numpy(self._weights(target_array))
         p = self._params
