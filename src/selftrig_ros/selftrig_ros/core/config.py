@@ -15,21 +15,12 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Mapping, TypeVar
 
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError
+from selftrig_ros.core.validation import finite_number
 
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
 T = TypeVar("T", bound="DataclassInstance")
-
-
-def _positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
-
-
-def _nonnegative(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-        raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
 
 
 def _interval(name: str, value: tuple[float, float]) -> None:
@@ -47,7 +38,7 @@ class Gains:
 
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "k3"):
-            _positive(name, getattr(self, name))
+            finite_number(name, getattr(self, name), above=0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -71,10 +62,9 @@ class CostParams:
         if len(self.q) != 3 or len(self.r) != 2:
             raise ConfigError(f"q needs 3 and r needs 2 entries, got q={self.q!r}, r={self.r!r}")
         for index, value in enumerate(self.q + self.r):
-            _nonnegative(f"q/r[{index}]", value)
-        _nonnegative("sampling_cost", self.sampling_cost)
-        if not (0.0 < self.gamma < 1.0):
-            raise ConfigError(f"gamma must lie in (0, 1), got {self.gamma!r}")
+            finite_number(f"q/r[{index}]", value, at_least=0)
+        finite_number("sampling_cost", self.sampling_cost, at_least=0)
+        finite_number("gamma", self.gamma, above=0, below=1)
         if self.discounting not in ("smdp", "per_transmission"):
             raise ConfigError(f"discounting must be 'smdp' or 'per_transmission', got {self.discounting!r}")
 
@@ -96,7 +86,7 @@ class NoiseModel:
         if len(self.e_w_half_width) != 2 or len(self.nu_half_width) != 3:
             raise ConfigError("e_w_half_width needs 2 and nu_half_width needs 3 entries")
         for value in self.e_w_half_width + self.nu_half_width:
-            _nonnegative("noise half width", value)
+            finite_number("noise half width", value, at_least=0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -113,7 +103,7 @@ class Domain:
     w_r_range: tuple[float, float] = (-0.2, 2.4)
 
     def __post_init__(self) -> None:
-        _positive("x_half_width", self.x_half_width)
+        finite_number("x_half_width", self.x_half_width, above=0)
         object.__setattr__(self, "v_r_range", tuple(float(v) for v in self.v_r_range))
         object.__setattr__(self, "w_r_range", tuple(float(v) for v in self.w_r_range))
         _interval("v_r_range", self.v_r_range)
@@ -139,10 +129,8 @@ class TauMaxSpec:
         if self.name not in TAU_MAX_NAMES:
             raise ConfigError(f"tau_max must be one of lmi, mati, constant:VALUE, got {self.name!r}")
         if self.name == "constant":
-            if isinstance(self.value, bool) or not isinstance(self.value, (int, float)) \
-                    or not math.isfinite(self.value) or self.value <= 0:
-                raise ConfigError(f"tau_max constant needs a finite value > 0 [s] (constant:VALUE), got {self.value!r}")
-            object.__setattr__(self, "value", float(self.value))
+            object.__setattr__(self, "value", finite_number("tau_max constant value [s] (constant:VALUE)", self.value,
+                                                            above=0))
         elif self.value is not None:
             raise ConfigError(f"tau_max {self.name!r} takes no value (only constant:VALUE does), got {self.value!r}")
 
@@ -215,7 +203,7 @@ class ProblemConfig:
     tau_max: TauMaxSpec = field(default_factory=TauMaxSpec)
 
     def __post_init__(self) -> None:
-        _positive("tau_min", self.tau_min)
+        finite_number("tau_min", self.tau_min, above=0)
         object.__setattr__(self, "tau_max", TauMaxSpec.coerce(self.tau_max))
         if self.tau_max.value is not None and self.tau_max.value < self.tau_min:
             raise ConfigError(f"tau_max {self.tau_max.text()} is below tau_min {self.tau_min!r}")

@@ -24,8 +24,9 @@ class ConfigError(SelftrigError, ValueError):
     """A configuration mapping has unknown keys or invalid values."""
 
 
-class ConfigTypeError(SelftrigError, TypeError):
-    """A configuration value has the wrong type."""
+class ConfigTypeError(ConfigError, TypeError):
+    """A configuration value has the wrong type (a ConfigError too: ``except ConfigError`` sees
+    every invalid configuration, ``except TypeError`` the wrong types)."""
 
 
 class ModelFileError(SelftrigError):

@@ -45,7 +45,7 @@ import numpy as np
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError, InvalidInputError, NotInitialisedError, ShapeError
 from selftrig_ros.core.model import flow, wrap_angle
-from selftrig_ros.core.validation import as_batch, as_intervals
+from selftrig_ros.core.validation import as_batch, as_intervals, finite_number
 
 RESAMPLERS = ("systematic", "stratified")
 STATE_DIM = 3
@@ -176,20 +176,12 @@ class FilterSettings:
             object.__setattr__(self, "n_particles", count)
         if isinstance(count, bool) or not isinstance(count, int) or count < 2:
             raise ConfigError(f"n_particles must be an integer >= 2, got {self.n_particles!r}")
-        if not (_is_number(self.resample_threshold) and 0.0 < self.resample_threshold <= 1.0):
-            raise ConfigError(f"resample_threshold must lie in (0, 1], got {self.resample_threshold!r}")
+        finite_number("resample_threshold", self.resample_threshold, above=0, at_most=1)
         if self.resampler not in RESAMPLERS:
             raise ConfigError(f"resampler must be one of {RESAMPLERS}, got {self.resampler!r}")
-        if not (_is_number(self.soft_edge) and self.soft_edge > 0.0):
-            raise ConfigError(f"soft_edge must be a finite number > 0, got {self.soft_edge!r}")
-        if not (_is_number(self.roughening) and self.roughening >= 0.0):
-            raise ConfigError(f"roughening must be a finite number >= 0, got {self.roughening!r}")
-        if not (_is_number(self.reinit_log_likelihood) and self.reinit_log_likelihood < 0.0):
-            raise ConfigError(f"reinit_log_likelihood must be a finite number < 0, got {self.reinit_log_likelihood!r}")
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        finite_number("soft_edge", self.soft_edge, above=0)
+        finite_number("roughening", self.roughening, at_least=0)
+        finite_number("reinit_log_likelihood", self.reinit_log_likelihood, below=0)
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from selftrig_ros.core.config import ProblemConfig, TauMaxSpec, field_default, from_mapping
-from selftrig_ros.core.errors import ConfigError, ConfigTypeError
+from selftrig_ros.core.errors import ConfigError
 from selftrig_ros.core.paths import default_problems_dir
 
 DEFAULT_PROBLEM = "paper"
@@ -135,7 +135,7 @@ def apply_override(problem: ProblemConfig, text: str) -> ProblemConfig:
     block[path[-1]] = value
     try:
         return from_mapping(ProblemConfig, mapping)
-    except (ConfigError, ConfigTypeError) as exc:
+    except ConfigError as exc:
         raise ConfigError(f"override {'.'.join(path)}={_show(value)}: {exc}") from None
 
 
@@ -167,7 +167,7 @@ def load_problem(source: str | Path | Mapping | ProblemConfig | None = DEFAULT_P
             (read_problem_mapping(source), str(source))
         try:
             problem = from_mapping(ProblemConfig, mapping)
-        except (ConfigError, ConfigTypeError) as exc:
+        except ConfigError as exc:
             raise ConfigError(f"problem {name!r}: {exc}") from None
     for text in overrides:
         problem = apply_override(problem, text)

@@ -47,6 +47,7 @@ from selftrig_ros.core.policies import Policy
 from selftrig_ros.core.realized_cost import RealizedCost, realized_cost
 from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory
 from selftrig_ros.core.sensor import Sensor
+from selftrig_ros.core.validation import finite_number
 
 #: R2's initial world pose (reference_generator's default) [m, m, rad].
 REFERENCE_INITIAL_POSE = (0.0, 0.0, 0.0)
@@ -55,12 +56,6 @@ REFERENCE_INITIAL_POSE = (0.0, 0.0, 0.0)
 CASE_STUDY_INITIAL_ERROR = (0.0, 0.5, 0.0)
 #: Order of the streams spawned from the episode seed (fixed: common random numbers rely on it).
 STREAMS = ("reference", "sensor", "filter", "initial_error")
-
-
-def _finite_positive(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
 
 
 def _fixed_vector(name: str, value, nonnegative: bool = False, width: int = 3) -> tuple[float, ...]:
@@ -113,15 +108,15 @@ class EpisodeConfig:
             raise ConfigTypeError(f"schedule must be a ReferenceSchedule, got {type(self.schedule).__name__}")
         if not isinstance(self.filter, FilterSettings):
             raise ConfigTypeError(f"filter must be a FilterSettings, got {type(self.filter).__name__}")
-        horizon = _finite_positive("horizon", self.horizon)
-        period = _finite_positive("sample_period", self.sample_period)
+        horizon = finite_number("horizon", self.horizon, above=0)
+        period = finite_number("sample_period", self.sample_period, above=0)
         steps = horizon / period
         if abs(steps - round(steps)) > 1e-9 * max(steps, 1.0) or round(steps) < 1:
             raise ConfigError(f"horizon {horizon!r} must be a positive multiple of sample_period {period!r}")
         object.__setattr__(self, "horizon", horizon)
         object.__setattr__(self, "sample_period", period)
-        _finite_positive("disturbance_period", self.disturbance_period)
-        _finite_positive("initial_retry", self.initial_retry)
+        finite_number("disturbance_period", self.disturbance_period, above=0)
+        finite_number("initial_retry", self.initial_retry, above=0)
         drop = self.drop_probability
         if isinstance(drop, bool) or not isinstance(drop, (int, float)) or not (0.0 <= drop < 1.0):
             raise ConfigError(f"drop_probability must lie in [0, 1), got {drop!r}")

@@ -96,7 +96,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Protocol, runtime_checkable
+from typing import Mapping, Protocol, runtime_checkable
 
 import numpy as np
 import scipy.linalg
@@ -104,7 +104,7 @@ import scipy.linalg
 from selftrig_ros.core.config import Domain, Gains, ProblemConfig
 from selftrig_ros.core.errors import ConfigError, InvalidInputError, ModelFileError
 from selftrig_ros.core.paths import default_models_dir
-from selftrig_ros.core.validation import as_batch
+from selftrig_ros.core.validation import as_batch, finite_number
 
 LMI_TABLE_FILE = "tau_max_lmi.npz"
 LMI_CARD_FILE = "tau_max_lmi.json"
@@ -472,14 +472,6 @@ def mati_constants(parameters: np.ndarray, gains: Gains) -> tuple[np.ndarray, np
 # Providers
 
 
-def _check_tau_value(name: str, value: Any, tau_min: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
-    if value < tau_min:
-        raise ConfigError(f"{name} = {value!r} is below tau_min = {tau_min!r}")
-    return float(value)
-
-
 @dataclass(frozen=True, kw_only=True)
 class ConstantTauMax:
     """tau_max = ``value`` [s] for every w_hat.
@@ -493,7 +485,10 @@ class ConstantTauMax:
     name: str = field(default="constant", init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "value", _check_tau_value("constant tau_max value", self.value, self.problem.tau_min))
+        value = finite_number("constant tau_max value", self.value, above=0)
+        if value < self.problem.tau_min:
+            raise ConfigError(f"constant tau_max value = {self.value!r} is below tau_min = {self.problem.tau_min!r}")
+        object.__setattr__(self, "value", value)
 
     def __call__(self, w_hat: np.ndarray) -> np.ndarray:
         return np.full(as_batch(w_hat, 2, "w_hat").shape[0], self.value)

@@ -1,10 +1,39 @@
-"""Input validation at the edges of the core: arrays of states, reference inputs, intervals."""
+"""Input validation at the edges of the core: configuration numbers, arrays of states,
+reference inputs, intervals."""
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 
-from selftrig_ros.core.errors import InvalidInputError, ShapeError
+from selftrig_ros.core.errors import ConfigError, ConfigTypeError, InvalidInputError, ShapeError
+
+
+def finite_number(name: str, value: Any, *, above: float | None = None, at_least: float | None = None,
+                  below: float | None = None, at_most: float | None = None) -> float:
+    """``value`` as a float: a real number (int, float or numpy scalar, not a bool), finite, inside the bounds given.
+
+    The one validator of configuration numbers (settings dataclasses, problem blocks, tau_max
+    specs). ``above``/``below`` are strict bounds, ``at_least``/``at_most`` inclusive ones.
+
+    Raises
+    ------
+    ConfigTypeError
+        When ``value`` is not a real number.
+    ConfigError
+        When it is not finite or lies outside the bounds; the message names ``name``, the bounds
+        and the value, e.g. "lr must be a finite number > 0, got -1".
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ConfigTypeError(f"{name} must be a number, got {value!r}")
+    bounds = [(above, ">", lambda v, b: v > b), (at_least, ">=", lambda v, b: v >= b),
+              (below, "<", lambda v, b: v < b), (at_most, "<=", lambda v, b: v <= b)]
+    if not math.isfinite(value) or not all(holds(value, bound) for bound, _, holds in bounds if bound is not None):
+        wanted = " and ".join(f"{symbol} {bound:g}" for bound, symbol, _ in bounds if bound is not None)
+        raise ConfigError(f"{name} must be a finite number{' ' + wanted if wanted else ''}, got {value!r}")
+    return float(value)
 
 
 def as_batch(values, width: int, name: str) -> np.ndarray:

@@ -11,7 +11,7 @@ import torch
 
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError, InvalidInputError, ModelFileError, ShapeError
-from selftrig_ros.core.validation import as_batch
+from selftrig_ros.core.validation import as_batch, finite_number
 
 FEATURES = ("x1", "x2", "x3", "v_r", "w_r")
 """Column order of every feature array, shape (N, 5), float64 (metres, radians, m/s, rad/s)."""
@@ -144,8 +144,8 @@ def _cost_range(value: Any) -> tuple[float, ...]:
         raise ConfigError(f"sampling_cost_range must be () or (S_lo, S_hi), got {value!r}")
     if not value:
         return ()
-    low = _finite_float("sampling_cost_range[0]", value[0], positive=True)
-    high = _finite_float("sampling_cost_range[1]", value[1], positive=True)
+    low = finite_number("sampling_cost_range[0]", value[0], above=0)
+    high = finite_number("sampling_cost_range[1]", value[1], above=0)
     if not low < high:
         raise ConfigError(f"sampling_cost_range needs S_lo < S_hi, got {value!r}")
     return (low, high)
@@ -167,14 +167,6 @@ def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
     if value < minimum:
         raise ConfigError(f"{name} must be >= {minimum}, got {value!r}")
     return int(value)
-
-
-def _finite_float(name: str, value: Any, *, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigTypeError(f"{name} must be a number, got {value!r}")
-    if not math.isfinite(value) or (positive and value <= 0):
-        raise ConfigError(f"{name} must be a finite number{' > 0' if positive else ''}, got {value!r}")
-    return float(value)
 
 
 def _axis_counts(name: str, value: Any, minimum: int) -> tuple[int, ...]:

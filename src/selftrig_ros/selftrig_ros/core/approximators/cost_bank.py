@@ -9,8 +9,8 @@ import torch
 
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError, ModelFileError
-from selftrig_ros.core.validation import as_batch
-from selftrig_ros.core.approximators.base import (_WIDTH, ValueApproximator, _config_dict, _finite_float, _settings,
+from selftrig_ros.core.validation import as_batch, finite_number
+from selftrig_ros.core.approximators.base import (_WIDTH, ValueApproximator, _config_dict, _settings,
                                                   _step_scale)
 
 
@@ -31,7 +31,7 @@ class CostBankSettings:
     def __post_init__(self) -> None:
         if isinstance(self.knots, (str, bytes)) or not isinstance(self.knots, (list, tuple)) or len(self.knots) < 2:
             raise ConfigError(f"knots must list at least two sampling costs, got {self.knots!r}")
-        knots = tuple(_finite_float("knots entry", value, positive=True) for value in self.knots)
+        knots = tuple(finite_number("knots entry", value, above=0) for value in self.knots)
         if any(high <= low for low, high in zip(knots, knots[1:])):
             raise ConfigError(f"knots must increase strictly, got {self.knots!r}")
         if not isinstance(self.members, (list, tuple)) or len(self.members) != len(knots):

@@ -10,7 +10,8 @@ import torch
 
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError
-from selftrig_ros.core.approximators.base import FEATURES, _Normaliser, _PREDICT_CHUNK, _WIDTH, _as_targets, _axis_counts, _check_state, _config_dict, _finite_float, _settings, _step_scale
+from selftrig_ros.core.approximators.base import FEATURES, _Normaliser, _PREDICT_CHUNK, _WIDTH, _as_targets, _axis_counts, _check_state, _config_dict, _settings, _step_scale
+from selftrig_ros.core.validation import finite_number
 
 @_settings
 class RBFSettings:
@@ -31,8 +32,8 @@ class RBFSettings:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "centres_per_axis", _axis_counts("centres_per_axis", self.centres_per_axis, 2))
-        _finite_float("width", self.width, positive=True)
-        _finite_float("support_sigmas", self.support_sigmas, positive=True)
+        finite_number("width", self.width, above=0)
+        finite_number("support_sigmas", self.support_sigmas, above=0)
         if self.width * self.support_sigmas <= 0.5:
             raise ConfigError(f"width * support_sigmas must exceed 0.5 (half a spacing) or points between "
                               f"centres have no active kernel, got {self.width} * {self.support_sigmas}")
@@ -43,7 +44,7 @@ class RBFSettings:
                                   f"{reach} centres one kernel support spans; add centres or narrow the support")
         if not (0.0 < self.lr < 2.0):
             raise ConfigError(f"lr (NLMS step) must lie in (0, 2), got {self.lr!r}")
-        _finite_float("initial_value", self.initial_value)
+        finite_number("initial_value", self.initial_value)
 
     @property
     def window(self) -> int:
@@ -74,7 +75,7 @@ class GridSettings:
             raise ConfigError(f"update must be 'average' or 'nlms', got {self.update!r}")
         if not (0.0 < self.lr <= 1.0):
             raise ConfigError(f"lr (averaging step) must lie in (0, 1], got {self.lr!r}")
-        _finite_float("initial_value", self.initial_value)
+        finite_number("initial_value", self.initial_value)
 
 
 

@@ -9,8 +9,8 @@ import torch
 
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError
-from selftrig_ros.core.validation import as_batch
-from selftrig_ros.core.approximators.base import _Normaliser, _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _finite_float, _log_cost_inputs, _positive_int, _settings
+from selftrig_ros.core.validation import as_batch, finite_number
+from selftrig_ros.core.approximators.base import _Normaliser, _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _log_cost_inputs, _positive_int, _settings
 
 @_settings
 class MLPSettings:
@@ -42,11 +42,11 @@ class MLPSettings:
     def __post_init__(self) -> None:
         object.__setattr__(self, "sampling_cost_range", _cost_range(self.sampling_cost_range))
         _positive_int("hidden", self.hidden)
-        _finite_float("lr", self.lr, positive=True)
+        finite_number("lr", self.lr, above=0)
         _positive_int("steps_per_fit", self.steps_per_fit)
-        _finite_float("output_offset", self.output_offset)
-        _finite_float("output_scale", self.output_scale, positive=True)
-        _finite_float("position_scale", self.position_scale)
+        finite_number("output_offset", self.output_offset)
+        finite_number("output_scale", self.output_scale, above=0)
+        finite_number("position_scale", self.position_scale)
         if self.position_scale < 0:
             raise ConfigError(f"position_scale must be >= 0 (0 = linear inputs), got {self.position_scale!r}")
 

@@ -8,7 +8,8 @@ import numpy as np
 
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ShapeError
-from selftrig_ros.core.approximators.base import ValueApproximator, _Normaliser, _WIDTH, _finite_float, _positive_int
+from selftrig_ros.core.approximators.base import ValueApproximator, _Normaliser, _WIDTH, _positive_int
+from selftrig_ros.core.validation import finite_number
 
 # --------------------------------------------------------------------------------------------
 # Desired Properties (paper Sec. III-D)
@@ -79,7 +80,7 @@ def desired_properties(
     centre = normaliser.normalise(point)
     if centre.shape[0] != 1:
         raise ShapeError(f"point must be one feature row of shape (5,), got {np.shape(point)}")
-    target = _finite_float("target", target)
+    target = finite_number("target", target)
     for name, count in (("n_directions", n_directions), ("n_samples", n_samples),
                         ("n_segment_points", n_segment_points)):
         _positive_int(name, count, 2 if name == "n_segment_points" else 1)
@@ -88,7 +89,7 @@ def desired_properties(
     change_at_point = value_after - value_before
     if tol is None:
         tol = max(1e-3 * abs(change_at_point), 1e-12 * max(1.0, abs(target)))
-    tol = _finite_float("tol", tol, positive=True)
+    tol = finite_number("tol", tol, above=0)
 
     samples = normaliser.denormalise(rng.uniform(-1.0, 1.0, (n_samples, _WIDTH)))
     changed = np.abs(after.predict(samples) - before.predict(samples)) > tol

@@ -10,8 +10,8 @@ import torch
 
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError, ShapeError
-from selftrig_ros.core.validation import as_batch
-from selftrig_ros.core.approximators.base import _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _domain_box, _finite_float, _log_cost_inputs, _positive_int, _settings
+from selftrig_ros.core.validation import as_batch, finite_number
+from selftrig_ros.core.approximators.base import _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _domain_box, _log_cost_inputs, _positive_int, _settings
 
 @_settings
 class QuadraticResidualSettings:
@@ -66,21 +66,21 @@ class QuadraticResidualSettings:
         for point in self.segments:
             if isinstance(point, (str, bytes)) or not isinstance(point, (list, tuple)) or len(point) != 2:
                 raise ConfigError(f"segments must be (v_r, w_r) pairs, got {point!r}")
-            points.append(tuple(_finite_float("segments entry", value) for value in point))
+            points.append(tuple(finite_number("segments entry", value) for value in point))
         if len(set(points)) != len(points):
             raise ConfigError(f"segments must be distinct, got {self.segments!r}")
         object.__setattr__(self, "segments", tuple(points))
         if not isinstance(self.reference_slopes, bool):
             raise ConfigError(f"reference_slopes must be true or false, got {self.reference_slopes!r}")
-        _finite_float("window_radius", self.window_radius, positive=True)
-        _finite_float("window_heading", self.window_heading, positive=True)
+        finite_number("window_radius", self.window_radius, above=0)
+        finite_number("window_heading", self.window_heading, above=0)
         if self.window_heading > math.pi:
             raise ConfigError(f"window_heading must lie in (0, pi], got {self.window_heading!r}")
-        _finite_float("residual_scale", self.residual_scale, positive=True)
-        _finite_float("initial_value", self.initial_value)
-        _finite_float("lr", self.lr, positive=True)
+        finite_number("residual_scale", self.residual_scale, above=0)
+        finite_number("initial_value", self.initial_value)
+        finite_number("lr", self.lr, above=0)
         _positive_int("steps_per_fit", self.steps_per_fit)
-        _finite_float("relative_scale", self.relative_scale)
+        finite_number("relative_scale", self.relative_scale)
         if self.relative_scale < 0:
             raise ConfigError(f"relative_scale must be >= 0 (0 = plain squared error), got {self.relative_scale!r}")
 
