@@ -10,36 +10,33 @@ bag_path : string, required. Directory of the new bag; an existing path is refus
 topics : string array, default every topic of :data:`selftrig_ros.topics.TOPICS`. Contract topics
     by name (relative names resolve in the node's namespace); any other topic as
     ``name=package/msg/Type``.
-executor : string, ``events`` (default, as the nodes) or ``single`` (nodes.runtime.make_executor).
+executor : string, ``events`` (default) or ``single``, as every node's (nodes.parameters.ConfiguredNode).
 
-Publishes ``/diagnostics`` at 1 Hz with the keys of every other node (nodes.diagnostics):
-``received/<topic>`` (messages written) and ``received_bytes/<topic>`` per topic (names as
-configured, without a leading slash), ``status/bag`` (the path).
-Stops cleanly on SIGINT and SIGTERM (rclpy's handlers for both, installed explicitly), closing the
-bag in ``finally``; exit code 0 then, 1 for rejected parameters or an existing bag path.
+A :class:`~selftrig_ros.nodes.parameters.ConfiguredNode` like the graph's nodes, run by the same
+loop (nodes.runtime.run_node). Publishes ``/diagnostics`` at 1 Hz with the keys of every other
+node (nodes.diagnostics): ``received/<topic>`` (messages written) and ``received_bytes/<topic>``
+per topic (names as configured, without a leading slash), ``status/bag`` (the path).
+Stops cleanly on SIGINT and SIGTERM (nodes.runtime.install_stop_signals), closing the bag in
+``finally``; exit code 0 then, 1 for rejected parameters or an existing bag path.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time
 from dataclasses import dataclass
 from typing import Sequence
 
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from selftrig_ros.bagio import BagWriter, is_storable_type
 from selftrig_ros.core.errors import ConfigError, SelftrigError
-from selftrig_ros.nodes.diagnostics import Diagnostics
 from selftrig_ros.nodes.messages import topic_qos
+from selftrig_ros.nodes.parameters import ConfiguredNode, param
 from selftrig_ros.nodes.readiness import Readiness
-from selftrig_ros.nodes.runtime import (EXECUTORS, exit_without_teardown, init_without_signal_handlers, make_executor,
-                                       relay_errors, shutdown, spin_once, spin_until_stopped)
+from selftrig_ros.nodes.runtime import run_node, spin_once
 from selftrig_ros.topics import TOPICS, message_class, topic_spec, type_name_to_class_path
 
 NODE_NAME = "recorder"
@@ -64,8 +61,13 @@ class TopicSelection:
 
 
 @dataclass(frozen=True)
-class RecorderConfig:
-    """Validated recorder parameters.
+class RecorderParams:
+    """The recorder's parameters, read-only (a bag's path and topics are fixed when it is created).
+
+    The node's ``executor`` parameter is the base's (nodes.parameters.ConfiguredNode), ``events``
+    as for every node: beside a one-core CPU hog the stall test (tests/test_faults_recorder.py:
+    the recorder frozen 1.5 s at 10x) lost the last 6 s of /clock with ``single`` (it could not
+    work off its backlog before its drain limit) and passed 4 of 4 with ``events``.
 
     Raises
     ------
@@ -74,21 +76,22 @@ class RecorderConfig:
         without a type, or a malformed ``name=package/msg/Type`` entry (each names the value).
     """
 
-    bag_path: str
-    topics: tuple[TopicSelection, ...]
+    bag_path: str = param("", "directory of the new bag (MCAP storage); must not exist; required")
+    topics: tuple[str, ...] = param(tuple(TOPICS), "topics to record: contract names (relative names resolve in "
+                                    "the node's namespace), or 'name=package/msg/Type' for others")
 
-    @classmethod
-    def from_values(cls, bag_path: str, topics: Sequence[str]) -> "RecorderConfig":
-        if not bag_path.strip():
+    def __post_init__(self) -> None:
+        if not self.bag_path.strip():
             raise ConfigError("parameter bag_path is required and must be a non-empty path, got ''")
-        if not topics:
+        if not self.topics:
             raise ConfigError("parameter topics must name at least one topic, got []")
-        selections = tuple(_parse_topic(entry) for entry in topics)
-        names = [selection.name for selection in selections]
+        names = [selection.name for selection in self.selections()]
         duplicates = sorted({name for name in names if names.count(name) > 1})
         if duplicates:
             raise ConfigError(f"parameter topics names {duplicates} more than once")
-        return cls(bag_path=bag_path, topics=selections)
+
+    def selections(self) -> tuple[TopicSelection, ...]:
+        return tuple(_parse_topic(entry) for entry in self.topics)
 
 
 def _parse_topic(entry: str) -> TopicSelection:
@@ -110,23 +113,25 @@ def _parse_topic(entry: str) -> TopicSelection:
     return TopicSelection(name, spec.type_name, spec.class_path)
 
 
-class RecorderNode(Node):
+class RecorderNode(ConfiguredNode):
     """Subscribe raw to the configured topics and append every sample to one new bag.
 
     Raises
     ------
+    ParameterError
+        When the parameters are rejected.
     ConfigError
-        When the parameters are rejected (the node is destroyed before raising).
+        When a topic's type is unknown to the Jazzy typestore (the node is destroyed before raising).
     BagFileError
         When ``bag_path`` exists already.
     """
 
-    def __init__(self, *, parameter_overrides: Sequence[Parameter] | None = None, **node_kwargs) -> None:
-        super().__init__(NODE_NAME, parameter_overrides=list(parameter_overrides or []), **node_kwargs)
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__(NODE_NAME, RecorderParams, **node_kwargs)
         self._writer: BagWriter | None = None
         try:
-            self.config = self._read_parameters()
-            unknown = [t.type_name for t in self.config.topics if not is_storable_type(t.type_name)]
+            self.topics = self.config.selections()
+            unknown = [t.type_name for t in self.topics if not is_storable_type(t.type_name)]
             if unknown:
                 raise ConfigError(f"parameter topics: message types {unknown} are unknown to the ROS 2 "
                                   "Jazzy typestore, so the bag could not describe them")
@@ -135,52 +140,22 @@ class RecorderNode(Node):
         except (SelftrigError, ValueError):
             self.destroy_node()
             raise
-        self.diagnostics = Diagnostics(self)
         self.diagnostics.set_status("bag", self.config.bag_path)
         # Last: the declaration lists every subscription (nodes.readiness).
         self.readiness = Readiness(self, diagnostics=self.diagnostics)
-        self.get_logger().info(f"recording {len(self.config.topics)} topics into {self.config.bag_path}")
-
-    def _read_parameters(self) -> RecorderConfig:
-        try:
-            self.declare_parameter("bag_path", "", ParameterDescriptor(
-                type=ParameterType.PARAMETER_STRING, read_only=True,
-                description="Directory of the new bag (MCAP storage); must not exist."))
-            self.declare_parameter("topics", list(TOPICS), ParameterDescriptor(
-                type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
-                description="Topics to record: contract names, or 'name=package/msg/Type' for others."))
-            # events, as the nodes: beside a one-core CPU hog the stall test
-            # (tests/test_faults_recorder.py: the recorder frozen 1.5 s at 10x) lost the last 6 s
-            # of /clock with single (it could not work off its backlog before its drain limit) and
-            # passed 4 of 4 with events. (A loss first seen there with events was the writers':
-            # they stopped before the recorder had caught up, with plant_sim's catch_up.)
-            self.declare_parameter("executor", "events", ParameterDescriptor(
-                type=ParameterType.PARAMETER_STRING, read_only=True,
-                description="executor: single (SingleThreadedExecutor) or events (rclpy's EventsExecutor, "
-                            "less CPU per message)"))
-        except ParameterException as exc:  # a wrong-type override, e.g. bag_path:=5
-            raise ConfigError(f"invalid parameter: {exc}") from None
-        executor = self.get_parameter("executor").get_parameter_value().string_value
-        if executor not in EXECUTORS:
-            raise ConfigError(f"parameter executor={executor!r} is not one of {', '.join(EXECUTORS)}")
-        self.executor_kind = executor
-        return RecorderConfig.from_values(
-            self.get_parameter("bag_path").get_parameter_value().string_value,
-            list(self.get_parameter("topics").get_parameter_value().string_array_value),
-        )
+        self.get_logger().info(f"recording {len(self.topics)} topics into {self.config.bag_path}")
 
     def _subscribe_all(self) -> None:
         assert self._writer is not None
         self.bag_topics: dict[str, str] = {}
-        for selection in self.config.topics:
+        for selection in self.topics:
             bag_topic = self.resolve_topic_name(selection.name)
             self._writer.add_topic(bag_topic, selection.type_name)
             self.bag_topics[selection.name] = bag_topic
             key = selection.name.lstrip("/")
+            # The base relays a callback's error: one writing the bag ends the recorder from its spin loop.
             self.create_subscription(
-                message_class(selection.class_path), selection.name,
-                # Relayed: an error writing the bag ends the recorder from its spin loop, under any executor.
-                relay_errors(self, lambda data, topic=bag_topic, key=key: self._on_message(topic, key, data)),
+                message_class(selection.class_path), selection.name, functools.partial(self._on_message, bag_topic, key),
                 topic_qos(selection.name, QUEUE_DEPTH, latched_depth=QUEUE_DEPTH), raw=True,
             )
 
@@ -217,31 +192,15 @@ def run(args: list[str] | None = None, *, parameter_overrides: Sequence[Paramete
         duration_s: float | None = None) -> int:
     """Record until SIGINT, SIGTERM or ``duration_s`` wall seconds; return the exit code.
 
-    Shared by the ``recorder`` executable and ``selftrig record``.
+    Shared by the ``recorder`` executable and ``selftrig record``. A signal during start-up, where
+    the bag is being created, only sets the stop flag; after the stop the recorder writes what is
+    still queued (at most :data:`DRAIN_LIMIT`), and the bag is closed in ``finally``
+    (nodes.runtime.run_node and nodes.runtime.shutdown).
     """
-    # SIGINT and SIGTERM end the loop between bounded spins, never inside a write, and also
-    # during start-up, where the bag is being created, they only set the flag; the bag is closed
-    # in ``finally`` (see nodes.runtime.install_stop_signals and nodes.runtime.shutdown).
-    node: RecorderNode | None = None
-    executor = None
     deadline = math.inf if duration_s is None else time.monotonic() + duration_s
-    try:
-        init_without_signal_handlers(args, interrupt_startup=False)
-        node = RecorderNode(parameter_overrides=parameter_overrides)
-        executor = make_executor(node.executor_kind)
-        executor.add_node(node)
-        spin_until_stopped(executor, deadline=deadline)
-        node.drain(executor, DRAIN_LIMIT)
-    except ExternalShutdownException:
-        pass
-    except (SelftrigError, ValueError) as exc:
-        print(f"{NODE_NAME}: rejected: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        torn_down = shutdown(executor, node)
-    if not torn_down:
-        exit_without_teardown(0)
-    return 0
+    return run_node(lambda: RecorderNode(parameter_overrides=list(parameter_overrides or [])), args,
+                    deadline=deadline, interrupt_startup=False,
+                    finish=lambda node, executor: node.drain(executor, DRAIN_LIMIT))
 
 
 def main(args: list[str] | None = None) -> None:

@@ -11,7 +11,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Callable
+from typing import Any, Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -301,22 +301,28 @@ def exit_without_teardown(code: int) -> None:
     os._exit(code)
 
 
-def run_node(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
+def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, *, deadline: float = math.inf,
+             interrupt_startup: bool = True, finish: Callable[[Any, Any], None] | None = None) -> int:
     """The ros2/demos (demo_nodes_py, Jazzy) main skeleton; returns the process exit code.
 
     SIGINT and SIGTERM end the spin loop between callbacks (:func:`install_stop_signals`), or
-    the start-up at once: a clean exit with code 0. :class:`RunComplete` raised from a callback
-    also ends the node with 0. Invalid parameters (:class:`ParameterError`) or other start-up
-    errors (model files, ...) are logged and give exit code 1.
+    the start-up at once (unless ``interrupt_startup`` is False: the recorder, whose start-up
+    creates the bag, then only notes the signal): a clean exit with code 0. :class:`RunComplete`
+    raised from a callback also ends the node with 0, as does ``deadline`` (monotonic s).
+    ``finish(node, executor)`` runs after a stop, before the shutdown (the recorder writes what
+    is still queued). Invalid parameters (:class:`ParameterError`) or other start-up errors
+    (model files, an existing bag path, ...) are logged and give exit code 1.
     """
     node = executor = None
     code = 0
     try:
-        init_without_signal_handlers(args)
+        init_without_signal_handlers(args, interrupt_startup=interrupt_startup)
         node = node_factory()
         executor = make_executor(node.get_parameter("executor").value)
         executor.add_node(node)
-        spin_until_stopped(executor)
+        spin_until_stopped(executor, deadline=deadline)
+        if finish is not None:
+            finish(node, executor)
     except (ExternalShutdownException, RunComplete, KeyboardInterrupt):
         pass
     except (SelftrigError, ValueError, OSError) as exc:
