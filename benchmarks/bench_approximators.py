@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from selftrig_ros.core.approximators import make_approximator
+from selftrig_ros.core.dp.approximators import make_approximator
 from selftrig_ros.core.config import Domain
 
 

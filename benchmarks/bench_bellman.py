@@ -1,4 +1,4 @@
-"""Bellman backups per second: core.bellman.BellmanOperator against a straightforward scipy version.
+"""Bellman backups per second: core.dp.bellman.BellmanOperator against a straightforward scipy version.
 
 Both back up the same value function at the same states (x uniform on [-1, 1]^2 x [-pi, pi],
 w_hat uniform on the Domain box):
@@ -30,11 +30,11 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import minimize_scalar
 
-from selftrig_ros.core.bellman import BellmanOperator, clip_states
+from selftrig_ros.core.dp.bellman import BellmanOperator, clip_states
 from selftrig_ros.core.config import ProblemConfig
-from selftrig_ros.core.model import control_law, error_derivative, wrap_angle
+from selftrig_ros.core.dynamics.model import control_law, error_derivative, wrap_angle
 from selftrig_ros.core.paths import default_models_dir
-from selftrig_ros.core.taumax import make_tau_max
+from selftrig_ros.core.stability.taumax import make_tau_max
 
 TARGET_SPEEDUP = 100.0
 Q_RELATIVE_TOLERANCE = 1e-6  # same tau: only the ODE solver's error (rtol 1e-8) separates them

@@ -25,11 +25,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as in the nodes (selftrig_
 import numpy as np
 import torch
 
-from selftrig_ros.core.approximators import make_approximator
+from selftrig_ros.core.dp.approximators import make_approximator
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.paths import default_models_dir
 from selftrig_ros.core.policies import AdpPolicy
-from selftrig_ros.core.taumax import make_tau_max
+from selftrig_ros.core.stability.taumax import make_tau_max
 
 from bench_bellman import sample_states
 

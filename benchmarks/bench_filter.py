@@ -1,6 +1,6 @@
 """Latency of one particle-filter cycle: predict + update + forced resample (not a pytest).
 
-The filter runs in closed loop on the case-study schedule (truth by core.model.flow, uniform
+The filter runs in closed loop on the case-study schedule (truth by core.dynamics.model.flow, uniform
 e_w and nu, u = control_law(filter mean, w_hat)) so that the cloud stays consistent with the
 measurements, as in operation; only the three filter calls are timed, with perf_counter_ns.
 Target: median <= 1 ms for 1000 particles.
@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from selftrig_ros.core.config import ProblemConfig
-from selftrig_ros.core.model import control_law, flow, wrap_angle
-from selftrig_ros.core.particle_filter import FilterSettings, ParticleFilter
-from selftrig_ros.core.reference import ReferenceSchedule
+from selftrig_ros.core.dynamics.model import control_law, flow, wrap_angle
+from selftrig_ros.core.estimation.particle_filter import FilterSettings, ParticleFilter
+from selftrig_ros.core.dynamics.reference import ReferenceSchedule
 
 TARGET_MEDIAN_MS = 1.0
 

@@ -99,7 +99,7 @@ def window_cost(bag: Path, window: float, namespace: str | None = None) -> dict:
     of the robot in ``namespace`` for a fleet bag."""
     from selftrig_ros.bag_series import read_series, tracking_errors
     from selftrig_ros.core.problem import load_problem
-    from selftrig_ros.core.realized_cost import hold_last, realized_cost
+    from selftrig_ros.core.evaluation.realized_cost import hold_last, realized_cost
 
     series = read_series(bag, namespace)
     times, errors = tracking_errors(series)

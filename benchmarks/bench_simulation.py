@@ -1,4 +1,4 @@
-"""Episodes per second of core.simulation.simulate_episode per policy (12 s case study, default filter).
+"""Episodes per second of core.evaluation.simulation.simulate_episode per policy (12 s case study, default filter).
 
 Usage: .venv/bin/python benchmarks/bench_simulation.py [--episodes N] [--tau-max SPEC] [--out FILE]
 Writes JSON (default build/bench_simulation.json). Target: one tau_max episode well under 0.5 s.
@@ -18,8 +18,8 @@ import numpy as np
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.policies import make_policy
-from selftrig_ros.core.simulation import EpisodeConfig, simulate_episode
-from selftrig_ros.core.taumax import make_tau_max
+from selftrig_ros.core.evaluation.simulation import EpisodeConfig, simulate_episode
+from selftrig_ros.core.stability.taumax import make_tau_max
 
 TARGET_TAU_MAX_EPISODE_S = 0.5
 

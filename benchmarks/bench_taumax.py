@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from selftrig_ros.core.config import ProblemConfig
-from selftrig_ros.core.taumax import make_tau_max
+from selftrig_ros.core.stability.taumax import make_tau_max
 
 TARGET_SINGLE_MS = 1.0
 

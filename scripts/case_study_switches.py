@@ -2,7 +2,7 @@
 
 Not product code: the analysis behind README's "ADP against periodic in the tradeoff case study",
 on core APIs only, so that its numbers can be re-run. For each policy, over ``--episodes``
-episodes of the case study (core.simulation, the particle filter in the loop, common random
+episodes of the case study (core.evaluation.simulation, the particle filter in the loop, common random
 numbers), per schedule segment:
 
 * the discounted state cost, the integral of gamma^t x'Qx over the segment (the part of J a
@@ -31,8 +31,8 @@ import numpy as np
 from selftrig_ros.core.models import limit_torch_threads, load_value_network
 from selftrig_ros.core.policies import make_policy
 from selftrig_ros.core.problem import build_tau_max, load_problem
-from selftrig_ros.core.reference import ReferenceSchedule
-from selftrig_ros.core.simulation import EpisodeConfig, simulate_episode
+from selftrig_ros.core.dynamics.reference import ReferenceSchedule
+from selftrig_ros.core.evaluation.simulation import EpisodeConfig, simulate_episode
 
 
 def segment_report(problem, policy, config: EpisodeConfig, episodes: int) -> dict:

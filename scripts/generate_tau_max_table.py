@@ -36,7 +36,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from selftrig_ros.core import taumax
+from selftrig_ros.core.stability import taumax
 from selftrig_ros.core.config import ProblemConfig, from_mapping
 from selftrig_ros.core.paths import default_models_dir
 
@@ -168,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
                     "tau_min": problem.tau_min},
         "tau_max_range": [float(tau_max.min()), float(tau_max.max())],
         "description": "Certified arbitrary-interval tau_max of the linearised ZOH loop per w_hat node; "
-                       "see selftrig_ros.core.taumax.",
+                       "see selftrig_ros.core.stability.taumax.",
     }
     (models_dir / taumax.LMI_CARD_FILE).write_text(json.dumps(card, indent=2) + "\n")
     print(f"wrote {table_path} ({table_path.stat().st_size} bytes), tau_max in "

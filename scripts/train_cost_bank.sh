@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerate models/value_net_tradeoff_s.pt: one tradeoff network per sampling cost on the (1, 1)
-# segment (config/training/tradeoff_segment.yaml), assembled into a bank (core.approximators.cost_bank).
+# segment (config/training/tradeoff_segment.yaml), assembled into a bank (core.dp.approximators.cost_bank).
 # About 40 min of one core (3-8 min per member); MEMBERS=DIR keeps the members elsewhere.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -11,7 +11,7 @@ re-run. w_hat = (1, 1) fixed, `tradeoff` with domain.x_half_width = 4 m, torch a
    golden refinement of 8 iterations), one fit_step (``steps_per_fit`` Adam steps on every
    parameter) per step, lr / (1 + i / ``--step-decay``).
 3. Closed loop against the grid optimum on the segment model, common random numbers
-   (core.reference_optimum.closed_loop_comparison, from (0, 0.5, 0), 120 s), and the Bellman
+   (core.dp.reference_optimum.closed_loop_comparison, from (0, 0.5, 0), 120 s), and the Bellman
    residual on the optimum's own closed-loop states.
 
 States are drawn from a three-part mixture (``--mixture``): a fraction within ``--near`` (m,
@@ -31,12 +31,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from selftrig_ros.core import reference_optimum as ro
-from selftrig_ros.core.approximators import make_approximator
-from selftrig_ros.core.bellman import BellmanOperator, BellmanSettings
+from selftrig_ros.core.dp import reference_optimum as ro
+from selftrig_ros.core.dp.approximators import make_approximator
+from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings
 from selftrig_ros.core.policies import AdpPolicy
 from selftrig_ros.core.problem import build_tau_max, load_problem
-from selftrig_ros.core.value_iteration import tau_max_policy_targets
+from selftrig_ros.core.dp.value_iteration import tau_max_policy_targets
 
 SEGMENT = np.array([1.0, 1.0])
 

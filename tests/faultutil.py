@@ -208,7 +208,7 @@ def bag_metrics(bag: Path) -> dict:
     from selftrig_ros.bagio import read_bag
     from selftrig_ros.bag_series import read_series, tracking_errors
     from selftrig_ros.core.config import CostParams
-    from selftrig_ros.core.realized_cost import hold_last, realized_cost
+    from selftrig_ros.core.evaluation.realized_cost import hold_last, realized_cost
 
     series = read_series(bag)
     times, errors = tracking_errors(series)

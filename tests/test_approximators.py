@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from selftrig_ros.core.approximators import (
+from selftrig_ros.core.dp.approximators import (
     FEATURES,
     ValueApproximator,
     clip_features,
@@ -315,7 +315,7 @@ def test_desired_properties_rejects_bad_point():
 
 
 def test_position_warp_round_trips_and_spends_resolution_near_the_origin():
-    from selftrig_ros.core.approximators.base import _Normaliser
+    from selftrig_ros.core.dp.approximators.base import _Normaliser
 
     domain = Domain()
     warped = _Normaliser(domain, position_scale=2.0)
@@ -436,7 +436,7 @@ def test_quadratic_residual_settings_are_validated(key, value, match):
 def test_quadratic_residual_trains_inside_value_iteration():
     """The factory kind plugs into train_value_function (baseline V_lb + approximator)."""
     from selftrig_ros.core.problem import build_tau_max, load_problem
-    from selftrig_ros.core.value_iteration import TrainingConfig, train_value_function
+    from selftrig_ros.core.dp.value_iteration import TrainingConfig, train_value_function
 
     problem = load_problem("tradeoff", ["domain.x_half_width=4.0"])
     config = TrainingConfig(batch_size=64, max_steps=3, probe_states=50, evaluation_steps=1,
@@ -518,7 +518,7 @@ def test_quadratic_residual_conditioned_on_the_sampling_cost_interpolates_its_kn
 
 def test_a_conditioned_quadratic_residual_trains_inside_value_iteration_and_binds_any_s():
     from selftrig_ros.core.problem import build_tau_max, load_problem
-    from selftrig_ros.core.value_iteration import SamplingCostConditionedValue, TrainingConfig, train_value_function
+    from selftrig_ros.core.dp.value_iteration import SamplingCostConditionedValue, TrainingConfig, train_value_function
 
     problem = load_problem("tradeoff")
     config = TrainingConfig(batch_size=400, max_steps=3, probe_states=80, evaluation_steps=2,

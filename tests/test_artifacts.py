@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from selftrig_ros.core.approximators import make_approximator
+from selftrig_ros.core.dp.approximators import make_approximator
 from selftrig_ros.core.artifacts import FORMAT, card_path, load_checkpoint, save_checkpoint
 from selftrig_ros.core.config import Domain, ProblemConfig
 from selftrig_ros.core.errors import InvalidInputError, ModelFileError

@@ -8,11 +8,11 @@ import sys
 import torch
 
 from selftrig_ros.core.artifacts import save_checkpoint
-from selftrig_ros.core.belief_tuning import BeliefTuningConfig, fine_tune_belief
+from selftrig_ros.core.dp.belief_tuning import BeliefTuningConfig, fine_tune_belief
 from selftrig_ros.core.config import ProblemConfig
-from selftrig_ros.core.particle_filter import FilterSettings
-from selftrig_ros.core.taumax import ConstantTauMax
-from selftrig_ros.core.value_iteration import TrainingConfig, model_card, train_value_function
+from selftrig_ros.core.estimation.particle_filter import FilterSettings
+from selftrig_ros.core.stability.taumax import ConstantTauMax
+from selftrig_ros.core.dp.value_iteration import TrainingConfig, model_card, train_value_function
 
 PROBLEM = ProblemConfig()
 TAU_MAX = ConstantTauMax(problem=PROBLEM, value=0.5)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
-from selftrig_ros.core.bellman import BellmanOperator, BellmanSettings, FlooredValue
+from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings, FlooredValue
 from selftrig_ros.core.config import CostParams, ProblemConfig
 from selftrig_ros.core.errors import ConfigError, InvalidInputError, ShapeError
-from selftrig_ros.core.quadrature import golden_section_minimize, simpson_rule, tensor_expectation_rule
+from selftrig_ros.core.dp.quadrature import golden_section_minimize, simpson_rule, tensor_expectation_rule
 
 
 def constant_tau_max(value):
@@ -193,7 +193,7 @@ def test_floored_value_shortcut_equals_the_general_projection():
 
 
 def test_q_is_the_segment_models_expectation_over_uniform_reference_errors():
-    """The targets and the segment model (core.reference_optimum.segment_closed_loop) are one MDP.
+    """The targets and the segment model (core.dp.reference_optimum.segment_closed_loop) are one MDP.
 
     Q(x, w_hat, tau; V) by the operator's Simpson rule equals the Monte-Carlo mean of what the
     segment model does over one interval, e_w ~ U(box): the discounted running cost of the held
@@ -201,7 +201,7 @@ def test_q_is_the_segment_models_expectation_over_uniform_reference_errors():
     reference is not redrawn). Tradeoff weights (S = 0.01): there the decisions hinge on
     differences of Q of the order of S, so a model difference would matter.
     """
-    from selftrig_ros.core.model import control_law, interval_outcome
+    from selftrig_ros.core.dynamics.model import control_law, interval_outcome
 
     problem = ProblemConfig(cost=CostParams(q=(1.0, 1.0, 1.0), r=(0.01, 0.01), sampling_cost=0.01, gamma=0.96))
     operator = BellmanOperator(problem=problem, tau_max=constant_tau_max(0.8338))

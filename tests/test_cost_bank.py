@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 import torch
 
-from selftrig_ros.core.approximators import CostBankApproximator, make_approximator
+from selftrig_ros.core.dp.approximators import CostBankApproximator, make_approximator
 from selftrig_ros.core.artifacts import save_checkpoint
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.models import assemble_cost_bank, load_value_network
-from selftrig_ros.core.taumax import ConstantTauMax
-from selftrig_ros.core.value_iteration import SamplingCostConditionedValue, expected_card, with_baseline
-from selftrig_ros.core.bellman import BellmanOperator
+from selftrig_ros.core.stability.taumax import ConstantTauMax
+from selftrig_ros.core.dp.value_iteration import SamplingCostConditionedValue, expected_card, with_baseline
+from selftrig_ros.core.dp.bellman import BellmanOperator
 
 torch.set_num_threads(1)
 PROBLEM = ProblemConfig()

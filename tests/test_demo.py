@@ -15,10 +15,10 @@ from mcap_ros2.decoder import DecoderFactory
 
 from rosutil import REPO, ros_env
 from selftrig_ros.core.config import ProblemConfig
-from selftrig_ros.core.evaluation import summarise
+from selftrig_ros.core.evaluation.monte_carlo import summarise
 from selftrig_ros.core.policies import make_policy
-from selftrig_ros.core.simulation import EpisodeConfig, simulate_episode
-from selftrig_ros.core.taumax import make_tau_max
+from selftrig_ros.core.evaluation.simulation import EpisodeConfig, simulate_episode
+from selftrig_ros.core.stability.taumax import make_tau_max
 from selftrig_ros.core.models import load_value_network
 
 pytestmark = pytest.mark.graph

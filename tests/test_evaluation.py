@@ -10,16 +10,16 @@ import pytest
 from selftrig_ros.cli import main
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError
-from selftrig_ros.core.evaluation import (
+from selftrig_ros.core.evaluation.monte_carlo import (
     METRICS,
     RANDOM_INITIAL_ERROR_BOX,
     EvaluationReport,
     evaluate,
     summarise,
 )
-from selftrig_ros.core.particle_filter import FilterSettings
+from selftrig_ros.core.estimation.particle_filter import FilterSettings
 from selftrig_ros.core.policies import make_policy
-from selftrig_ros.core.simulation import EpisodeConfig
+from selftrig_ros.core.evaluation.simulation import EpisodeConfig
 
 PROBLEM = ProblemConfig()
 CONFIG = EpisodeConfig(filter=FilterSettings(n_particles=200))
@@ -175,10 +175,10 @@ def test_evaluate_cli_writes_json_and_prints_the_table(tmp_path, capsys):
 
 
 def test_evaluate_cli_includes_adp_when_a_model_is_given(tmp_path, capsys):
-    from selftrig_ros.core.approximators import make_approximator
+    from selftrig_ros.core.dp.approximators import make_approximator
     from selftrig_ros.core.artifacts import save_checkpoint
-    from selftrig_ros.core.taumax import make_tau_max
-    from selftrig_ros.core.value_iteration import expected_card
+    from selftrig_ros.core.stability.taumax import make_tau_max
+    from selftrig_ros.core.dp.value_iteration import expected_card
 
     approximator = make_approximator({"kind": "mlp", "hidden": 8}, domain=PROBLEM.domain, rng=np.random.default_rng(0))
     problem = dataclasses.replace(PROBLEM, tau_max="constant:0.3")  # the card records the problem's tau_max too

@@ -3,7 +3,7 @@
 The filter predicts through the gaps (predict-only steps), the controller answers on the
 predicted estimate, and the loop must stay bounded.
 
-Fast: the event-to-event simulator (core.simulation: the nodes' loop without ROS, same core
+Fast: the event-to-event simulator (core.evaluation.simulation: the nodes' loop without ROS, same core
 objects), 20 seeded episodes per rate -> build/faults/lossy_link_fast.png.
 Long (faults_long): the ROS graph itself, recorded, three runs per rate; cost and error from the
 bag -> benchmarks/faults/lossy_link.png and results.json["lossy_link"].
@@ -31,10 +31,10 @@ GRAPH_SEEDS = (2, 5, 8)  # plant_sim seeds (sensor noise and losses) of the grap
 
 def _episode_rows() -> list[dict]:
     from selftrig_ros.core.config import ProblemConfig
-    from selftrig_ros.core.particle_filter import FilterSettings
+    from selftrig_ros.core.estimation.particle_filter import FilterSettings
     from selftrig_ros.core.policies import make_policy
-    from selftrig_ros.core.simulation import EpisodeConfig, simulate_episode
-    from selftrig_ros.core.taumax import make_tau_max
+    from selftrig_ros.core.evaluation.simulation import EpisodeConfig, simulate_episode
+    from selftrig_ros.core.stability.taumax import make_tau_max
 
     problem = ProblemConfig()
     policy = make_policy("tau_max", problem=problem, tau_max=make_tau_max("mati", problem))

@@ -1,6 +1,6 @@
 """Fault injection: bad model files for the trigger controller's adp policy.
 
-A tiny but valid checkpoint is trained here (core.value_iteration, a few steps) and corrupted:
+A tiny but valid checkpoint is trained here (core.dp.value_iteration, a few steps) and corrupted:
 missing, truncated, wrong tensor shapes, trained for another cost (S = 20 instead of 15), and two
 malicious pickles (plain pickle and torch zip) that run code when unpickled without
 ``weights_only``. The controller must refuse each with a message naming the file and the reason,
@@ -28,8 +28,8 @@ def _train(directory: Path, cost=None) -> Path:
 
     from selftrig_ros.core.artifacts import save_checkpoint
     from selftrig_ros.core.config import ProblemConfig
-    from selftrig_ros.core.taumax import make_tau_max
-    from selftrig_ros.core.value_iteration import TrainingConfig, model_card, train_value_function
+    from selftrig_ros.core.stability.taumax import make_tau_max
+    from selftrig_ros.core.dp.value_iteration import TrainingConfig, model_card, train_value_function
 
     torch.set_num_threads(1)
     spec = f"constant:{TAU_MAX}"  # the tau_max bound is part of the problem (and of the card)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from selftrig_ros.core.config import CostParams, Gains
-from selftrig_ros.core.model import (
+from selftrig_ros.core.dynamics.model import (
     control_law,
     discounted_stage_cost,
     error_derivative,

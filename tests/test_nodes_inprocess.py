@@ -22,7 +22,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
 from rosutil import private_context, wait_for  # noqa: E402
-from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory  # noqa: E402
+from selftrig_ros.core.dynamics.reference import ReferenceSchedule, ReferenceTrajectory  # noqa: E402
 from selftrig_ros.nodes.messages import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME,  # noqa: E402
                                          stamp_ns, to_stamp, topic_qos)
 from selftrig_ros.nodes.parameters import ParameterError  # noqa: E402
@@ -482,7 +482,7 @@ def test_particle_filter_estimates_without_waiting_for_the_reference_measurement
 
 
 class _ConstantTauMax:
-    """tau_max = 0.25 s everywhere (stands in for core.taumax in these tests)."""
+    """tau_max = 0.25 s everywhere (stands in for core.stability.taumax in these tests)."""
 
     name = "constant"
 
@@ -514,7 +514,7 @@ def test_adp_without_model_fails_fast_unless_fallback_tau_max(tmp_path):
 
 
 def test_controller_answers_an_estimate_with_command_and_schedule(ctx):
-    pytest.importorskip("selftrig_ros.core.taumax")
+    pytest.importorskip("selftrig_ros.core.stability.taumax")
     from geometry_msgs.msg import PoseWithCovarianceStamped
 
     from selftrig_ros.nodes.trigger_controller import TriggerController
@@ -562,7 +562,7 @@ def _conditioned_network(directory, problem):
     """A tiny value network conditioned on S in [1e-3, 1e3] for ``problem`` (seconds to train)."""
     from selftrig_ros.core.artifacts import save_checkpoint
     from selftrig_ros.core.problem import build_tau_max
-    from selftrig_ros.core.value_iteration import TrainingConfig, model_card, train_value_function
+    from selftrig_ros.core.dp.value_iteration import TrainingConfig, model_card, train_value_function
 
     tau_max = build_tau_max(problem)
     config = TrainingConfig(max_steps=3, batch_size=32, probe_states=32, sampling_cost_range=(1e-3, 1e3),

@@ -1,4 +1,4 @@
-"""The trade-off sweep against the grid optimum (core.pareto), its figures and ``selftrig pareto``.
+"""The trade-off sweep against the grid optimum (core.evaluation.pareto), its figures and ``selftrig pareto``.
 
 Tiny settings throughout (grid (9, 9, 8), 4 episodes of 60 s, a 6-step network): the whole module
 runs in well under a minute on one core.
@@ -16,12 +16,12 @@ from selftrig_ros import plots
 from selftrig_ros.cli import main as selftrig
 from selftrig_ros.core.artifacts import save_checkpoint
 from selftrig_ros.core.errors import ConfigError
-from selftrig_ros.core.pareto import (ParetoConfig, event_intervals, horizon_tolerance, pareto_sweep,
+from selftrig_ros.core.evaluation.pareto import (ParetoConfig, event_intervals, horizon_tolerance, pareto_sweep,
                                       with_sampling_cost)
 from selftrig_ros.core.policies import EventPolicy
 from selftrig_ros.core.problem import build_tau_max, load_problem
-from selftrig_ros.core.reference_optimum import GridSpec, segment_closed_loop
-from selftrig_ros.core.value_iteration import TrainingConfig, model_card, train_value_function
+from selftrig_ros.core.dp.reference_optimum import GridSpec, segment_closed_loop
+from selftrig_ros.core.dp.value_iteration import TrainingConfig, model_card, train_value_function
 
 TINY_GRID = GridSpec(shape=(9, 9, 8), half_width=4.0, position_scale=0.3, heading_scale=2.0)
 TINY_NET = TrainingConfig(max_steps=6, batch_size=64, probe_states=64, sampling_cost_range=(1e-3, 1e3), cost_groups=4,
@@ -132,7 +132,7 @@ def test_the_optimum_is_not_beaten(sweep, problem):
     """The grid optimum's J at S is no larger than any baseline's, within the paired 95 % CI.
 
     Paired per episode on common random numbers, up to one transmission at the horizon
-    (S gamma^T, core.pareto.horizon_tolerance). Checked for S >= 0.1 on the (9, 9, 8) grid:
+    (S gamma^T, core.evaluation.pareto.horizon_tolerance). Checked for S >= 0.1 on the (9, 9, 8) grid:
     below, tracking dominates and the coarse grid does not resolve the errors of a few
     centimetres that decide tau there (measured, 8 episodes of 30 s: at S = 0.01 the optimum
     is 0.15 +- 0.09 above periodic 0.4 s on (9, 9, 8), 0.07 +- 0.05 on (13, 13, 12) and

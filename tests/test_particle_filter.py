@@ -10,8 +10,8 @@ import pytest
 
 from selftrig_ros.core.config import ProblemConfig, from_mapping
 from selftrig_ros.core.errors import ConfigError, InvalidInputError, NotInitialisedError, ShapeError
-from selftrig_ros.core.model import control_law, flow, wrap_angle
-from selftrig_ros.core.particle_filter import (
+from selftrig_ros.core.dynamics.model import control_law, flow, wrap_angle
+from selftrig_ros.core.estimation.particle_filter import (
     FilterSettings,
     ParticleFilter,
     stratified_indices,
@@ -19,7 +19,7 @@ from selftrig_ros.core.particle_filter import (
     systematic_indices,
     systematic_resample,
 )
-from selftrig_ros.core.reference import ReferenceSchedule
+from selftrig_ros.core.dynamics.reference import ReferenceSchedule
 
 PROBLEM = ProblemConfig()
 E_W = np.asarray(PROBLEM.noise.e_w_half_width)
@@ -37,7 +37,7 @@ def angle_aware_error(a, b):
 
 
 # ------------------------------------------------------------------------------------------
-# Closed loop of the case study (kept here: the evaluation simulator belongs to core.simulation)
+# Closed loop of the case study (kept here: the evaluation simulator belongs to core.evaluation.simulation)
 # ------------------------------------------------------------------------------------------
 
 
@@ -54,7 +54,7 @@ class LoopRecord:
 def run_case_study(*, seed, interval, drop_probability=0.0, horizon=12.0, x0=(0.6, -0.4, 0.5), **settings):
     """Closed loop of Sec. IV with a fixed transmission interval.
 
-    Truth: x evolves by core.model.flow under the paper's reference schedule, split at the
+    Truth: x evolves by core.dynamics.model.flow under the paper's reference schedule, split at the
     schedule switches inside an interval; over each interval the true w_p is the nominal
     schedule minus one e_w ~ U(e_w box) (w_hat = nominal at the transmission instant).
     Controller: u = control_law(filter mean, w_hat), held. Sensor: y_hat = x + nu, nu uniform.

@@ -11,12 +11,12 @@ from selftrig_ros import plots
 from selftrig_ros.cli import main as selftrig
 from selftrig_ros.core.artifacts import save_checkpoint
 from selftrig_ros.core.config import ProblemConfig
-from selftrig_ros.core.model import wrap_angle
+from selftrig_ros.core.dynamics.model import wrap_angle
 from selftrig_ros.core.paths import MODELS_ENV, default_models_dir
 from selftrig_ros.core.policies import make_policy
-from selftrig_ros.core.simulation import EpisodeConfig, simulate_episode
-from selftrig_ros.core.taumax import LMI_CARD_FILE, LMI_TABLE_FILE, make_tau_max
-from selftrig_ros.core.value_iteration import TrainingConfig, model_card, train_value_function
+from selftrig_ros.core.evaluation.simulation import EpisodeConfig, simulate_episode
+from selftrig_ros.core.stability.taumax import LMI_CARD_FILE, LMI_TABLE_FILE, make_tau_max
+from selftrig_ros.core.dp.value_iteration import TrainingConfig, model_card, train_value_function
 
 TINY = TrainingConfig(batch_size=64, max_steps=30, probe_states=100, properties_every=10)
 

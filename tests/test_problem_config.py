@@ -191,9 +191,9 @@ def test_graph_hands_the_resolved_problem_to_the_nodes(tmp_path):
 
 
 def _save_network(path, problem, tau_max):
-    from selftrig_ros.core.approximators import make_approximator
+    from selftrig_ros.core.dp.approximators import make_approximator
     from selftrig_ros.core.artifacts import save_checkpoint
-    from selftrig_ros.core.value_iteration import expected_card
+    from selftrig_ros.core.dp.value_iteration import expected_card
 
     approximator = make_approximator({"kind": "mlp", "hidden": 8}, domain=problem.domain, rng=np.random.default_rng(0))
     save_checkpoint(path, approximator, expected_card(problem, tau_max))

@@ -7,7 +7,7 @@ import pytest
 
 from selftrig_ros.core.config import CostParams
 from selftrig_ros.core.errors import InvalidInputError, ShapeError
-from selftrig_ros.core.realized_cost import realized_cost
+from selftrig_ros.core.evaluation.realized_cost import realized_cost
 
 X = np.array([0.5, -0.2, 0.3])
 U = np.array([1.0, 0.4])
@@ -104,7 +104,7 @@ def test_length_mismatch_is_a_shape_error():
 
 
 def test_hold_last_holds_the_latest_event_and_the_initial_value_before_the_first():
-    from selftrig_ros.core.realized_cost import hold_last
+    from selftrig_ros.core.evaluation.realized_cost import hold_last
 
     held = hold_last([1.0, 2.0], [[10.0, 1.0], [20.0, 2.0]], [0.5, 1.0, 1.5, 2.0, 9.0], [0.0, 0.0])
     np.testing.assert_array_equal(held[:, 0], [0.0, 10.0, 10.0, 20.0, 20.0])

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from selftrig_ros.core.errors import ConfigError, InvalidInputError
-from selftrig_ros.core.model import advance_pose
-from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory
+from selftrig_ros.core.dynamics.model import advance_pose
+from selftrig_ros.core.dynamics.reference import ReferenceSchedule, ReferenceTrajectory
 
 
 def test_case_study_schedule_matches_the_paper():

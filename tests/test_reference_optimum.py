@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from selftrig_ros.core import reference_optimum as ro
-from selftrig_ros.core.bellman import BellmanOperator, BellmanSettings
+from selftrig_ros.core.dp import reference_optimum as ro
+from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import InvalidInputError
-from selftrig_ros.core.taumax import make_tau_max
+from selftrig_ros.core.stability.taumax import make_tau_max
 
 SEGMENT = np.array([1.0, 1.0])
 COARSE = ro.GridSpec(shape=(7, 7, 6), half_width=3.0)

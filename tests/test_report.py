@@ -8,8 +8,8 @@ import pytest
 from selftrig_ros.bagio import BagWriter
 from selftrig_ros.cli import main as selftrig
 from selftrig_ros.core.config import CostParams
-from selftrig_ros.core.model import advance_pose, tracking_error
-from selftrig_ros.core.realized_cost import hold_last, realized_cost
+from selftrig_ros.core.dynamics.model import advance_pose, tracking_error
+from selftrig_ros.core.evaluation.realized_cost import hold_last, realized_cost
 
 REFERENCE_TWIST = np.array([1.0, 0.5])
 ROBOT_TWIST = np.array([0.9, 0.45])

@@ -1,6 +1,6 @@
 """robot_bridge against a robot it does not know: an independent unicycle in the test process.
 
-The "other robot" is written here, not taken from plant_sim or core.model: it owns /clock (as a
+The "other robot" is written here, not taken from plant_sim or core.dynamics.model: it owns /clock (as a
 simulator does), integrates x' = v cos th, y' = v sin th, th' = w with classical RK4 between
 its own clock ticks, publishes nav_msgs/Odometry and takes TwistStamped on
 diff_drive_controller/cmd_vel. Like a simulator started paused, it holds its clock at 0 (still

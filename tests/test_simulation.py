@@ -8,10 +8,10 @@ import pytest
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError
-from selftrig_ros.core.model import control_law, error_derivative, wrap_angle
-from selftrig_ros.core.particle_filter import FilterSettings
+from selftrig_ros.core.dynamics.model import control_law, error_derivative, wrap_angle
+from selftrig_ros.core.estimation.particle_filter import FilterSettings
 from selftrig_ros.core.policies import make_policy
-from selftrig_ros.core.simulation import CASE_STUDY_INITIAL_ERROR, EpisodeConfig, episode_streams, simulate_episode
+from selftrig_ros.core.evaluation.simulation import CASE_STUDY_INITIAL_ERROR, EpisodeConfig, episode_streams, simulate_episode
 
 PROBLEM = ProblemConfig()
 # Fewer particles than the default keep the file fast; the loop is the same.

@@ -11,10 +11,10 @@ import shutil
 import numpy as np
 import pytest
 
-from selftrig_ros.core import taumax
+from selftrig_ros.core.stability import taumax
 from selftrig_ros.core.config import Gains, ProblemConfig
 from selftrig_ros.core.errors import ConfigError, InvalidInputError, ModelFileError
-from selftrig_ros.core.model import control_law, error_derivative, flow
+from selftrig_ros.core.dynamics.model import control_law, error_derivative, flow
 from selftrig_ros.core.paths import default_models_dir
 
 PROBLEM = ProblemConfig()

@@ -12,9 +12,9 @@ import torch
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ModelFileError
-from selftrig_ros.core.taumax import ConstantTauMax
+from selftrig_ros.core.stability.taumax import ConstantTauMax
 from selftrig_ros.core.models import load_value_network
-from selftrig_ros.core.value_iteration import TrainingConfig, train_value_function
+from selftrig_ros.core.dp.value_iteration import TrainingConfig, train_value_function
 
 PROBLEM = ProblemConfig()
 TAU_MAX = ConstantTauMax(problem=PROBLEM, value=0.5)
@@ -108,7 +108,7 @@ def test_shipped_network_meets_the_stopping_rule_and_is_close_to_the_grid_optimu
     TrainingConfig.step_decay), so the shipped network is also held against the committed grid
     reference optimum on the (1, 1) segment (`selftrig optimum`, docs/results/optimum.json)."""
     from selftrig_ros.core.paths import default_models_dir
-    from selftrig_ros.core.taumax import make_tau_max
+    from selftrig_ros.core.stability.taumax import make_tau_max
 
     reference = json.loads((Path(__file__).parents[1] / "docs" / "results" / "optimum.json").read_text())
     tau_max = make_tau_max("lmi", PROBLEM)
@@ -132,7 +132,7 @@ def _tiny(**options):
 
 def test_training_config_reads_presets_and_dotted_overrides_and_names_bad_keys():
     from selftrig_ros.core.errors import ConfigError
-    from selftrig_ros.core.value_iteration import training_config
+    from selftrig_ros.core.dp.value_iteration import training_config
 
     config = training_config({"max_steps": 7, "approximator": {"output_scale": 10.0}},
                              ["bellman.tau_grid=12", "sampling_cost_range=[0.001, 1000]", "double_estimator=true"])
@@ -149,7 +149,7 @@ def test_training_config_reads_presets_and_dotted_overrides_and_names_bad_keys()
                                      dict(evaluation_steps=1, double_estimator=True, fits_per_step=2),
                                      dict(near_heading=0.5, reference_points=((1.0, 1.0),), reference_spread=0.1)])
 def test_training_options_run_and_keep_the_sampling_distribution(options):
-    from selftrig_ros.core.value_iteration import sample_states
+    from selftrig_ros.core.dp.value_iteration import sample_states
 
     config = _tiny(**options)
     result = train_value_function(problem=PROBLEM, tau_max=ConstantTauMax(problem=PROBLEM, value=0.4), config=config)
@@ -164,7 +164,7 @@ def test_training_options_run_and_keep_the_sampling_distribution(options):
 def test_a_network_conditioned_on_the_sampling_cost_answers_for_any_s_in_its_range(tmp_path):
     from selftrig_ros.core.artifacts import save_checkpoint
     from selftrig_ros.core.errors import ConfigError, ModelFileError
-    from selftrig_ros.core.value_iteration import SamplingCostConditionedValue, model_card
+    from selftrig_ros.core.dp.value_iteration import SamplingCostConditionedValue, model_card
 
     tau_max = ConstantTauMax(problem=PROBLEM, value=0.4)
     config = _tiny(sampling_cost_range=(1e-3, 1e3), cost_groups=2)
@@ -197,7 +197,7 @@ def test_the_two_ways_of_choosing_target_intervals_are_exclusive():
 
 
 def test_sampling_boxes_draw_each_box_with_its_share_and_bounds():
-    from selftrig_ros.core.value_iteration import sample_states
+    from selftrig_ros.core.dp.value_iteration import sample_states
 
     config = TrainingConfig(sampling_boxes=[[3, 0.4, 0.2], [1, 50.0, 3.14159]])
     features = sample_states(np.random.default_rng(0), 20000, PROBLEM, config)
@@ -218,7 +218,7 @@ def test_sampling_boxes_draw_each_box_with_its_share_and_bounds():
 ])
 def test_new_training_fields_are_validated_by_name(overrides, match):
     from selftrig_ros.core.errors import ConfigError
-    from selftrig_ros.core.value_iteration import training_config
+    from selftrig_ros.core.dp.value_iteration import training_config
 
     with pytest.raises(ConfigError, match=match):
         training_config({}, overrides)

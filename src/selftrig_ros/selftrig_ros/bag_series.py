@@ -118,8 +118,8 @@ def read_series(bag: Path | str, namespace: str | None = None) -> BagSeries:
 
 def tracking_errors(series: BagSeries) -> tuple[np.ndarray, np.ndarray]:
     """Sample times (K',) and tracking errors (K', 3) on the robot stamps covered by a reference pose."""
-    from selftrig_ros.core.model import advance_pose, tracking_error
-    from selftrig_ros.core.realized_cost import hold_last
+    from selftrig_ros.core.dynamics.model import advance_pose, tracking_error
+    from selftrig_ros.core.evaluation.realized_cost import hold_last
 
     times = series.robot_t[series.robot_t >= series.reference_t[0]]
     if times.size < 2:

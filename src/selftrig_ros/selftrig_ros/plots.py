@@ -3,10 +3,10 @@
 - :func:`plot_value_surface`: Fig. 3, the value function over (x1, x2) at x3 = 0 for a fixed w_p.
 - :func:`plot_triggering`: Fig. 4, (a) ||(x, e)|| over time with the reference switches,
   (b) tau_i stems under the tau_max envelope, (c) a detail of (b). Takes a simulated
-  :class:`~selftrig_ros.core.simulation.EpisodeResult` or a :class:`TriggeringTrace` (what
+  :class:`~selftrig_ros.core.evaluation.simulation.EpisodeResult` or a :class:`TriggeringTrace` (what
   ``selftrig report`` builds from a bag).
 - :func:`plot_filter`: particle-filter estimate against the true error, with the measurements.
-- :func:`plot_pareto`: the trade-off sweep of :func:`selftrig_ros.core.pareto.pareto_sweep`:
+- :func:`plot_pareto`: the trade-off sweep of :func:`selftrig_ros.core.evaluation.pareto.pareto_sweep`:
   (a) transmissions per second against tracking cost per policy family with the optimum's
   front, (b) total cost J against S, (c) each policy's excess over the optimum at S.
 - :func:`plot_pareto_tau`: tau / tau_max against S for ADP and the optimum (p10-p90 bands).
@@ -31,9 +31,9 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen befor
 import numpy as np  # noqa: E402
 
 from selftrig_ros.core.errors import InvalidInputError  # noqa: E402
-from selftrig_ros.core.model import wrap_angle  # noqa: E402
-from selftrig_ros.core.reference import ReferenceSchedule  # noqa: E402
-from selftrig_ros.core.simulation import EpisodeResult  # noqa: E402
+from selftrig_ros.core.dynamics.model import wrap_angle  # noqa: E402
+from selftrig_ros.core.dynamics.reference import ReferenceSchedule  # noqa: E402
+from selftrig_ros.core.evaluation.simulation import EpisodeResult  # noqa: E402
 
 DPI = 120
 SWITCH_COLOUR = "red"
@@ -339,7 +339,7 @@ def plot_pareto(result, *, path, title: str | None = None) -> Path:
 
     Parameters
     ----------
-    result : :class:`selftrig_ros.core.pareto.ParetoResult`; error bars are 95 % confidence
+    result : :class:`selftrig_ros.core.evaluation.pareto.ParetoResult`; error bars are 95 % confidence
         intervals over episodes (in (c) of the paired per-episode differences against the optimum).
     path : PNG file to write.
 
@@ -446,7 +446,7 @@ def plot_pareto_tau(result, *, path, title: str | None = None) -> Path:
 
     Parameters
     ----------
-    result : :class:`selftrig_ros.core.pareto.ParetoResult`.
+    result : :class:`selftrig_ros.core.evaluation.pareto.ParetoResult`.
     path : PNG file to write.
     """
     _check_sweep(result)

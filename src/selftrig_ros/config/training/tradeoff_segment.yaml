@@ -1,5 +1,5 @@
 # The tradeoff scheme (tradeoff.yaml) for the (1, 1) segment alone, the segment model of
-# `selftrig pareto`: one member of the sampling-cost bank (core.approximators.cost_bank). One
+# `selftrig pareto`: one member of the sampling-cost bank (core.dp.approximators.cost_bank). One
 # network per S, each trained by this preset at its own cost:
 #   selftrig train --config tradeoff --training tradeoff_segment --set cost.sampling_cost=S --name member_S
 #   selftrig bank member_*.pt --name value_net_tradeoff_s

@@ -4,7 +4,7 @@
     ...
     selftrig bank member_*.pt --name value_net_tradeoff_s
 
-The bank (core.approximators.cost_bank) answers for every S between its lowest and highest
+The bank (core.dp.approximators.cost_bank) answers for every S between its lowest and highest
 member, blending neighbouring members' values linearly in log S; the trigger controller's
 ``sampling_cost`` parameter and ``selftrig pareto`` accept any S in that range.
 """

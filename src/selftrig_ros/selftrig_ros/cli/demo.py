@@ -32,7 +32,7 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from selftrig_ros.cli import main
     from selftrig_ros.cli.options import problem_from_args
-    from selftrig_ros.core.reference import ReferenceSchedule
+    from selftrig_ros.core.dynamics.reference import ReferenceSchedule
 
     problem_from_args(args)  # a bad --config/--set is refused before anything runs
 

@@ -1,6 +1,6 @@
 """``selftrig evaluate``: Monte-Carlo comparison of triggering policies on the case study (no ROS).
 
-Runs core.evaluation.evaluate on common random numbers and prints the per-policy table; with
+Runs core.evaluation.monte_carlo.evaluate on common random numbers and prints the per-policy table; with
 ``--json FILE`` also writes the full report (summaries, paired differences, per-episode values;
 an existing file is overwritten, missing parent directories are created).
 
@@ -72,13 +72,13 @@ def _policy_names(text: str) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from selftrig_ros.core.evaluation import INITIAL_MODES, evaluate
+    from selftrig_ros.core.evaluation.monte_carlo import INITIAL_MODES, evaluate
     from selftrig_ros.core.models import load_value_network_if_present
-    from selftrig_ros.core.particle_filter import FilterSettings
+    from selftrig_ros.core.estimation.particle_filter import FilterSettings
     from selftrig_ros.core.policies import make_policy
     from selftrig_ros.core.problem import build_tau_max
-    from selftrig_ros.core.reference import ReferenceSchedule
-    from selftrig_ros.core.simulation import EpisodeConfig
+    from selftrig_ros.core.dynamics.reference import ReferenceSchedule
+    from selftrig_ros.core.evaluation.simulation import EpisodeConfig
 
     if args.initial not in INITIAL_MODES:
         raise ConfigError(f"--initial must be one of {', '.join(INITIAL_MODES)}, got {args.initial!r}")

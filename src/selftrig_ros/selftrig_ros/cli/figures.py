@@ -1,6 +1,6 @@
 """``selftrig figures --out DIR``: the paper's Fig. 3 and Fig. 4 and a filter figure, from one simulated case study.
 
-Simulates the case study (core.simulation, seed ``--seed``) with the ADP policy on the value
+Simulates the case study (core.evaluation.simulation, seed ``--seed``) with the ADP policy on the value
 network ``--model`` (default <models>/value_net.pt) and writes
 
 - ``fig3_value.png``: V over (x1, x2) at x3 = 0 for w_p = (1, 1) (plots.plot_value_surface);
@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from selftrig_ros.core.models import load_value_network_if_present
     from selftrig_ros.core.policies import make_policy
     from selftrig_ros.core.problem import build_tau_max
-    from selftrig_ros.core.simulation import EpisodeConfig, simulate_episode
+    from selftrig_ros.core.evaluation.simulation import EpisodeConfig, simulate_episode
 
     problem = problem_from_args(args)
     tau_max = build_tau_max(problem)

@@ -30,13 +30,13 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from selftrig_ros.core.artifacts import save_checkpoint
-    from selftrig_ros.core.belief_tuning import BeliefTuningConfig, fine_tune_belief
+    from selftrig_ros.core.dp.belief_tuning import BeliefTuningConfig, fine_tune_belief
     from selftrig_ros.core.models import load_value_network
-    from selftrig_ros.core.particle_filter import FilterSettings
+    from selftrig_ros.core.estimation.particle_filter import FilterSettings
     from selftrig_ros.core.paths import default_models_dir, default_value_net_path
     from selftrig_ros.core.problem import build_tau_max
-    from selftrig_ros.core.taumax import file_sha256
-    from selftrig_ros.core.value_iteration import jsonable
+    from selftrig_ros.core.stability.taumax import file_sha256
+    from selftrig_ros.core.dp.value_iteration import jsonable
 
     problem = problem_from_args(args)
     base = args.base or default_value_net_path()

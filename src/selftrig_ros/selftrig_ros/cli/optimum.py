@@ -37,7 +37,7 @@ def register(subparsers) -> None:
     parser.add_argument("--box-check", type=NumberList(Bounded(float, low=0.0, high=1e3, strict=True)), default=None,
                         help="comma-separated smaller box half widths solved at the same spacing (sensitivity)")
     parser.add_argument("--margins", action="store_true",
-                        help="decision margins on the optimum's closed loop (core.reference_optimum.decision_margins: "
+                        help="decision margins on the optimum's closed loop (core.dp.reference_optimum.decision_margins: "
                              "Q*(tau_min) - min Q* and the rise of Q* at tau* +- 0.05/0.1/0.2 tau_max, the accuracy "
                              "a value network's decisions need)")
     parser.add_argument("--json", type=Path, default=None, help="write the full report here")
@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from selftrig_ros.core import reference_optimum as ro
+    from selftrig_ros.core.dp import reference_optimum as ro
     from selftrig_ros.core.errors import ConfigError
     from selftrig_ros.core.models import limit_torch_threads, load_value_network_if_present
     from selftrig_ros.core.policies import AdpPolicy

@@ -112,7 +112,7 @@ PROBABILITY_BELOW_ONE = Bounded(float, low=0.0, high=1.0, strict_high=True)
 #: Comma-separated lists: a reference (v_r, w_r), positive values (periods, costs, thresholds).
 REFERENCE_PAIR = NumberList(FINITE, count=2)
 POSITIVE_VALUES = NumberList(Bounded(float, low=0.0, high=1e6, strict=True), distinct=True)
-#: Nodes of a grid along x1, x2, x3 (core.reference_optimum.GridSpec checks n3 >= 3).
+#: Nodes of a grid along x1, x2, x3 (core.dp.reference_optimum.GridSpec checks n3 >= 3).
 GRID_SHAPE = NumberList(Bounded(int, low=2, high=10**4), count=3)
 
 

@@ -1,4 +1,4 @@
-"""``selftrig pareto``: the trade-off sweep against the grid optimum (core.pareto.pareto_sweep).
+"""``selftrig pareto``: the trade-off sweep against the grid optimum (core.evaluation.pareto.pareto_sweep).
 
 On the segment model (constant reference ``--w-hat``, exact state, e_w per interval) it solves
 the grid optimum at every ``--s-values`` entry, runs it and the ADP policy of ONE sampling-cost
@@ -24,7 +24,7 @@ DEFAULT_MODEL = "value_net_tradeoff_s.pt"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from selftrig_ros.core.pareto import DEFAULT_GRID, DEFAULT_S_VALUES, ParetoConfig
+    from selftrig_ros.core.evaluation.pareto import DEFAULT_GRID, DEFAULT_S_VALUES, ParetoConfig
 
     defaults = ParetoConfig()
     joined = lambda values: ",".join(f"{v:g}" for v in values)  # noqa: E731
@@ -76,8 +76,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _config(args: argparse.Namespace):
-    from selftrig_ros.core.pareto import ParetoConfig
-    from selftrig_ros.core.reference_optimum import GridSpec
+    from selftrig_ros.core.evaluation.pareto import ParetoConfig
+    from selftrig_ros.core.dp.reference_optimum import GridSpec
 
     grid = GridSpec(shape=args.grid, half_width=args.grid_half_width, position_scale=args.position_scale,
                     heading_scale=args.heading_scale)
@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     from selftrig_ros import plots
     from selftrig_ros.core.models import limit_torch_threads, load_value_network
     from selftrig_ros.core.paths import default_models_dir
-    from selftrig_ros.core.pareto import check_network, pareto_sweep, sweep_units
+    from selftrig_ros.core.evaluation.pareto import check_network, pareto_sweep, sweep_units
     from selftrig_ros.core.problem import build_tau_max
 
     problem = problem_from_args(args)

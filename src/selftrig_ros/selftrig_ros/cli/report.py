@@ -3,7 +3,7 @@
 Everything comes from the bag alone, read with the independent MCAP reader, and from header
 stamps (sim time), not log times:
 
-- x: ``core.model.tracking_error`` of each ``robot/pose`` sample against ``reference/pose``; the
+- x: ``core.dynamics.model.tracking_error`` of each ``robot/pose`` sample against ``reference/pose``; the
   reference pose is the latest sample at or before the robot stamp, advanced exactly along its
   arc with the latest ``reference/twist`` (the identity when the stamps coincide).
 - u: the latest ``cmd_vel`` at or before each sample, held (0 before the first command).
@@ -62,7 +62,7 @@ def load_cost(path: Path | None, base=None):
 
 
 def run(args: argparse.Namespace) -> int:
-    from selftrig_ros.core.realized_cost import hold_last, realized_cost
+    from selftrig_ros.core.evaluation.realized_cost import hold_last, realized_cost
 
     cost = load_cost(args.cost_json, problem_from_args(args).cost)
     series = read_series(args.bag, args.namespace)

@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     from selftrig_ros.core.models import limit_torch_threads
     from selftrig_ros.core.paths import default_models_dir
     from selftrig_ros.core.problem import build_tau_max
-    from selftrig_ros.core.value_iteration import model_card, train_value_function, training_config
+    from selftrig_ros.core.dp.value_iteration import model_card, train_value_function, training_config
 
     problem = problem_from_args(args)
     limit_torch_threads()

@@ -27,7 +27,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 import torch
 
-from selftrig_ros.core.approximators import ValueApproximator, make_approximator
+from selftrig_ros.core.dp.approximators import ValueApproximator, make_approximator
 from selftrig_ros.core.config import Domain, from_mapping
 from selftrig_ros.core.errors import InvalidInputError, ModelFileError, SelftrigError
 

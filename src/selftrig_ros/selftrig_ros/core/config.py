@@ -115,7 +115,7 @@ TAU_MAX_NAMES = ("lmi", "mati", "constant")
 
 @dataclass(frozen=True, kw_only=True)
 class TauMaxSpec:
-    """Which stabilising bound tau_max(w_hat) the problem uses (core.taumax).
+    """Which stabilising bound tau_max(w_hat) the problem uses (core.stability.taumax).
 
     ``name`` is ``lmi`` (the default), ``mati`` or ``constant``; only ``constant`` takes a
     ``value`` [s] (finite, > 0; ProblemConfig also requires >= tau_min). Text form:
@@ -139,7 +139,7 @@ class TauMaxSpec:
         return self.name if self.value is None else f"{self.name}:{self.value:g}"
 
     def provider_spec(self) -> str | dict:
-        """What core.taumax.make_tau_max takes: the name, or ``{"name": "constant", "value": v}``."""
+        """What core.stability.taumax.make_tau_max takes: the name, or ``{"name": "constant", "value": v}``."""
         return self.name if self.value is None else {"name": self.name, "value": self.value}
 
     @classmethod

@@ -57,8 +57,8 @@ def load_value_network(path: Path | None, problem: ProblemConfig, tau_max=None, 
         Missing, unreadable or unsafe file, or a card made for another problem / tau_max.
     """
     from selftrig_ros.core.artifacts import load_checkpoint
-    from selftrig_ros.core.bellman import BellmanOperator
-    from selftrig_ros.core.value_iteration import expected_card, with_baseline
+    from selftrig_ros.core.dp.bellman import BellmanOperator
+    from selftrig_ros.core.dp.value_iteration import expected_card, with_baseline
 
     limit_torch_threads()
     if tau_max is None:
@@ -148,7 +148,7 @@ def assemble_cost_bank(paths: Iterable[Path]):
 
     Returns
     -------
-    (bank, card): a ``cost_bank`` approximator (core.approximators.cost_bank) with the members
+    (bank, card): a ``cost_bank`` approximator (core.dp.approximators.cost_bank) with the members
     ordered by S, and its model card: the members' problem and tau_max, the range
     ``training.sampling_cost_range`` = (lowest S, highest S) that marks it as conditioned, and per
     member its file, S, steps, convergence and wall time.
@@ -162,7 +162,7 @@ def assemble_cost_bank(paths: Iterable[Path]):
     """
     import torch
 
-    from selftrig_ros.core.approximators import CostBankApproximator, CostBankSettings
+    from selftrig_ros.core.dp.approximators import CostBankApproximator, CostBankSettings
     from selftrig_ros.core.artifacts import load_checkpoint
     from selftrig_ros.core.config import Domain, from_mapping
 

@@ -11,10 +11,10 @@ from typing import Protocol
 
 import numpy as np
 
-from selftrig_ros.core.bellman import BellmanOperator, BellmanSettings, ValueFunction
+from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings, ValueFunction
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError
-from selftrig_ros.core.model import control_law, flow, interval_outcome
+from selftrig_ros.core.dynamics.model import control_law, flow, interval_outcome
 from selftrig_ros.core.validation import as_batch
 
 

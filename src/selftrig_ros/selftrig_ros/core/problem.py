@@ -9,7 +9,7 @@ by every ``selftrig`` subcommand and by the nodes:
   a block or field left out keeps the paper's value); ``overrides`` are ``KEY=VALUE`` strings
   (``cost.sampling_cost=0.01``, ``cost.q=[1,1,1]``, ``tau_max=constant:0.5``), the value parsed
   with ``yaml.safe_load``.
-- :func:`build_tau_max`: the tau_max provider the problem names (core.taumax.make_tau_max).
+- :func:`build_tau_max`: the tau_max provider the problem names (core.stability.taumax.make_tau_max).
 - :func:`check_node_parameters`: the nodes' explicit parameters (k1, ..., tau_max) must agree
   with the problem; a disagreement is refused, naming the parameter and both values.
 
@@ -190,8 +190,8 @@ def split_overrides(text: str) -> list[str]:
 
 
 def build_tau_max(problem: ProblemConfig, models_dir: Path | None = None):
-    """The tau_max provider ``problem.tau_max`` names (core.taumax.make_tau_max)."""
-    from selftrig_ros.core.taumax import make_tau_max
+    """The tau_max provider ``problem.tau_max`` names (core.stability.taumax.make_tau_max)."""
+    from selftrig_ros.core.stability.taumax import make_tau_max
 
     return make_tau_max(problem.tau_max.provider_spec(), problem, models_dir=models_dir)
 

@@ -35,7 +35,7 @@ from rclpy.timer import Timer
 from std_msgs.msg import Header
 
 from selftrig_ros.core.config import ProblemConfig
-from selftrig_ros.core.particle_filter import FilterSettings, ParticleFilter
+from selftrig_ros.core.estimation.particle_filter import FilterSettings, ParticleFilter
 from selftrig_ros.nodes.gate import MessageGate
 from selftrig_ros.nodes.messages import (
     NS_PER_S,

@@ -20,7 +20,7 @@ the wall time of the next event (no shorter than ``tick_period``, no longer than
 and a lockstep wait ends in the callback that completes it: the plant does not poll, because
 every wake-up of a Python node costs a fraction of a millisecond of the two cores that the
 filter and the controller need at a transmission. Between events R1 moves on an exact arc
-(core.model.advance_pose), so results do not depend on the tick. Events: the
+(core.dynamics.model.advance_pose), so results do not depend on the tick. Events: the
 /clock grid (``clock_rate``), the robot/pose grid (``pose_rate``), transmission instants, the
 watchdog deadline and ``duration``. /clock keeps to its grid (each instant once) and is not
 published at transmission instants: a measurement is on the latency path to cmd_vel, and a
@@ -44,7 +44,7 @@ Transmissions and lockstep
 --------------------------
 At a transmission instant t_i (the latest schedule with stamp > t_{i-1}; ``fallback_interval``
 after t_{i-1} when none came) the sensor samples y_hat and w_hat_p with R2 extrapolated from the
-latest reference sample along its arc (core.model.advance_pose with the latest twist). It
+latest reference sample along its arc (core.dynamics.model.advance_pose with the latest twist). It
 publishes selftrig/measurement and selftrig/reference_measurement (same stamp t_i), or, when the
 link drops the transmission (``drop_probability``), selftrig/transmission_lost (Header, stamp
 t_i: the receiver's deadline expiry, reported deterministically). Ground truth x goes to
@@ -92,8 +92,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
 from selftrig_ros.core.config import NoiseModel
-from selftrig_ros.core.model import advance_pose, tracking_error
-from selftrig_ros.core.sensor import Sensor
+from selftrig_ros.core.dynamics.model import advance_pose, tracking_error
+from selftrig_ros.core.dynamics.sensor import Sensor
 from selftrig_ros.nodes.gate import MessageGate
 from selftrig_ros.nodes.messages import (
     GRID_STREAM_DEPTH,

@@ -1,4 +1,4 @@
-"""reference_generator: the virtual robot R2 (core.reference) published on sim time.
+"""reference_generator: the virtual robot R2 (core.dynamics.reference) published on sim time.
 
 Publishes ``reference/pose`` (PoseStamped, frame ``odom``: R2's exact pose) and
 ``reference/twist`` (TwistStamped, frame ``reference_link``: the true, disturbed w_p, linear.x =
@@ -17,7 +17,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory
+from selftrig_ros.core.dynamics.reference import ReferenceSchedule, ReferenceTrajectory
 from selftrig_ros.nodes.messages import (GRID_STREAM_DEPTH, NS_PER_S, REFERENCE_FRAME, WORLD_FRAME, stamp_ns, to_stamp,
                                          topic_qos, yaw_to_quaternion)
 from selftrig_ros.nodes.parameters import ConfiguredNode, ParameterError, param

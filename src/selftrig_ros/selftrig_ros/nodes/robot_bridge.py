@@ -41,7 +41,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.timer import Timer
 from std_msgs.msg import Header
 
-from selftrig_ros.core.model import advance_pose, tracking_error
+from selftrig_ros.core.dynamics.model import advance_pose, tracking_error
 from selftrig_ros.nodes.gate import MessageGate
 from selftrig_ros.nodes.messages import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, ReferencePairs,
                                          pose_values, quaternion_to_yaw, to_stamp, topic_qos, twist_values)

@@ -4,7 +4,7 @@ Model
 -----
 State x = (x1 [m], x2 [m], x3 [rad]), x3 wrapped to (-pi, pi]. Between transmissions the input
 u = (v, w) is held and the reference velocity is w_true = w_hat - e_w with e_w ~ U(e_w box),
-constant over one interval (docs/design.md 1.3); the transition is the exact flow of core.model. At a
+constant over one interval (docs/design.md 1.3); the transition is the exact flow of core.dynamics.model. At a
 transmission the controller receives y_hat = x + nu, nu ~ U([-b, b]^3), the x3 residual wrapped.
 
 Choices (each documented where it is made)
@@ -44,7 +44,7 @@ import numpy as np
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError, InvalidInputError, NotInitialisedError, ShapeError
-from selftrig_ros.core.model import flow, wrap_angle
+from selftrig_ros.core.dynamics.model import flow, wrap_angle
 from selftrig_ros.core.validation import as_batch, as_intervals, finite_number
 
 RESAMPLERS = ("systematic", "stratified")

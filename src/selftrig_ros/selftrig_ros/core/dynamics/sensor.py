@@ -2,7 +2,7 @@
 
 nu ~ U([-b, b]^3) (NoiseModel.nu_half_width). The reference measurement noise n_w is uniform
 with half width ``reference_noise_half_width`` (default 0.15 per axis): together with the
-reference disturbance of the same size (core.reference) e_w = w_hat_p - w_p stays in the
+reference disturbance of the same size (core.dynamics.reference) e_w = w_hat_p - w_p stays in the
 paper's e_w box U([-0.3, 0.3]^2). Each transmission is lost with ``drop_probability``.
 """
 
@@ -14,7 +14,7 @@ import numpy as np
 
 from selftrig_ros.core.config import NoiseModel
 from selftrig_ros.core.errors import ConfigError
-from selftrig_ros.core.model import tracking_error, wrap_angle
+from selftrig_ros.core.dynamics.model import tracking_error, wrap_angle
 
 
 @dataclass(frozen=True)

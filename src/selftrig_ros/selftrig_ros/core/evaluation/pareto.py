@@ -1,12 +1,12 @@
 """Trade-off sweep against the optimum: transmissions per second, tracking cost and total cost over S.
 
-The headline part runs on the segment model of :mod:`core.reference_optimum` (one constant
+The headline part runs on the segment model of :mod:`core.dp.reference_optimum` (one constant
 reference w_hat, default (1, 1); exact state at every transmission; e_w drawn afresh per interval;
 each transmission pays S): the model the grid optimum solves, so the optimum is a real lower
 bound there (up to its grid) and every policy can be measured against it. For every sampling cost
 S in ``s_values`` (log-spaced, all inside the value network's trained range):
 
-- ``optimum``: the grid optimum of the segment at S (:func:`core.reference_optimum.solve`, one
+- ``optimum``: the grid optimum of the segment at S (:func:`core.dp.reference_optimum.solve`, one
   solve per S, warm-started from the previous S's greedy policy), acted on with the ADP decision
   rule (AdpPolicy's minimiser on the grid value), so the two differ only in the value function;
 - ``adp``: the ONE sampling-cost-conditioned network bound to S
@@ -24,13 +24,13 @@ Common random numbers: every policy runs ``segment_closed_loop`` with the same s
 draws the same e_w stream under every policy (the j-th interval of episode k sees the same e_w
 whatever its length); differences ADP - optimum are paired episode by episode.
 
-Every mean comes with a 95 % Student-t interval (core.evaluation.summarise).
+Every mean comes with a 95 % Student-t interval (core.evaluation.monte_carlo.summarise).
 
 Point order (documented, tests rely on it): optimum by ascending S, adp by ascending S, tau_max,
 periodic by ascending period, event by ascending sigma.
 
 An optional second part (``case_study_episodes > 0``) runs the particle-filter case study
-(core.evaluation.evaluate, common random numbers) for ADP at each S and the same baselines, as
+(core.evaluation.monte_carlo.evaluate, common random numbers) for ADP at each S and the same baselines, as
 the old sweep did; there is no optimum to compare against there.
 """
 
@@ -44,14 +44,14 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from selftrig_ros.core.bellman import BellmanOperator
+from selftrig_ros.core.dp.bellman import BellmanOperator
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError
-from selftrig_ros.core.evaluation import Summary, _json_safe, evaluate, summarise
-from selftrig_ros.core.model import control_law, flow
+from selftrig_ros.core.evaluation.monte_carlo import Summary, _json_safe, evaluate, summarise
+from selftrig_ros.core.dynamics.model import control_law, flow
 from selftrig_ros.core.policies import AdpPolicy, EventPolicy, PeriodicPolicy, TauMaxPolicy
-from selftrig_ros.core.reference_optimum import ClosedLoopResult, GridSpec, constant_intervals, segment_closed_loop, solve
-from selftrig_ros.core.simulation import CASE_STUDY_INITIAL_ERROR, EpisodeConfig
+from selftrig_ros.core.dp.reference_optimum import ClosedLoopResult, GridSpec, constant_intervals, segment_closed_loop, solve
+from selftrig_ros.core.evaluation.simulation import CASE_STUDY_INITIAL_ERROR, EpisodeConfig
 from selftrig_ros.core.validation import as_batch
 
 FAMILIES = ("optimum", "adp", "tau_max", "periodic", "event")
@@ -92,7 +92,7 @@ class ParetoConfig:
     initial_error : x(0) of every episode.
     grid : the reference optimum's grid; tol : its stopping tolerance (sup |M V - V|).
     warm_start : start each S's solve from the previous S's greedy policy.
-    case_study_episodes : > 0 adds the particle-filter case study (core.evaluation) with that
+    case_study_episodes : > 0 adds the particle-filter case study (core.evaluation.monte_carlo) with that
         many episodes; 0 skips it.
     """
 
@@ -417,7 +417,7 @@ def pareto_sweep(
 
 def case_study_sweep(*, problem: ProblemConfig, tau_max, config: ParetoConfig, network=None,
                      episode_config: EpisodeConfig | None = None) -> dict:
-    """The particle-filter case study (core.evaluation.evaluate, common random numbers) over the sweep.
+    """The particle-filter case study (core.evaluation.monte_carlo.evaluate, common random numbers) over the sweep.
 
     ADP at every S (the conditioned network bound to S, deciding on the filter estimate) and the
     baselines (tau_max, periodic per T, event per sigma), ``config.case_study_episodes`` episodes
@@ -454,5 +454,5 @@ def case_study_sweep(*, problem: ProblemConfig, tau_max, config: ParetoConfig, n
                      "total_cost": [{"sampling_cost": s} | summarise(tracking + s * transmissions).to_dict()
                                     for s in own.get(name, config.s_values)]})
     return _json_safe({"episodes": config.case_study_episodes, "horizon_s": episode_config.horizon,
-                       "model": "case study: reference schedule, particle filter, lossy sensor (core.simulation)",
+                       "model": "case study: reference schedule, particle filter, lossy sensor (core.evaluation.simulation)",
                        "policies": rows})

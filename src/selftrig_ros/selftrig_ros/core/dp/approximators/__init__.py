@@ -41,13 +41,13 @@ from typing import Mapping
 
 import numpy as np
 
-from selftrig_ros.core.approximators.base import (FEATURES, ValueApproximator, _settings_from_config, _torch_generator,
+from selftrig_ros.core.dp.approximators.base import (FEATURES, ValueApproximator, _settings_from_config, _torch_generator,
                                                   clip_features)
-from selftrig_ros.core.approximators.cost_bank import CostBankApproximator, CostBankSettings
-from selftrig_ros.core.approximators.local import GridApproximator, GridSettings, RBFApproximator, RBFSettings
-from selftrig_ros.core.approximators.mlp import MLPApproximator, MLPSettings
-from selftrig_ros.core.approximators.properties import desired_properties
-from selftrig_ros.core.approximators.quadratic_residual import (QuadraticResidualApproximator,
+from selftrig_ros.core.dp.approximators.cost_bank import CostBankApproximator, CostBankSettings
+from selftrig_ros.core.dp.approximators.local import GridApproximator, GridSettings, RBFApproximator, RBFSettings
+from selftrig_ros.core.dp.approximators.mlp import MLPApproximator, MLPSettings
+from selftrig_ros.core.dp.approximators.properties import desired_properties
+from selftrig_ros.core.dp.approximators.quadratic_residual import (QuadraticResidualApproximator,
                                                                 QuadraticResidualSettings, quadratic_features)
 from selftrig_ros.core.config import Domain, from_mapping
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError

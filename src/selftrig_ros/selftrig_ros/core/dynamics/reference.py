@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from selftrig_ros.core.errors import ConfigError, InvalidInputError
-from selftrig_ros.core.model import advance_pose
+from selftrig_ros.core.dynamics.model import advance_pose
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -2,7 +2,7 @@
 
 Every policy runs the same episodes: episode k uses the seed ``(seed, k)`` for every policy, so all
 policies see the same reference disturbance, sensor noise, losses and initial error
-(core.simulation). Per policy and metric the report gives the mean over episodes with a 95%
+(core.evaluation.simulation). Per policy and metric the report gives the mean over episodes with a 95%
 Student-t confidence interval; for every pair of policies it gives the paired difference per
 episode with its own interval. Common random numbers make the paired intervals much narrower
 than the difference of two independent intervals.
@@ -10,7 +10,7 @@ than the difference of two independent intervals.
 Variants
 --------
 ``initial="case"``
-    x(0) from the episode config (the case-study default, core.simulation.CASE_STUDY_INITIAL_ERROR).
+    x(0) from the episode config (the case-study default, core.evaluation.simulation.CASE_STUDY_INITIAL_ERROR).
 ``initial="random"``
     x(0) ~ U([-2, 2] m x [-2, 2] m x [-pi/2, pi/2] rad) (:data:`RANDOM_INITIAL_ERROR_BOX`), drawn
     per episode from its own stream (the same x(0) for every policy).
@@ -30,7 +30,7 @@ in the per-transmission form), a stationary continuation costs
 
     tail = g^{n_T} J_W / (1 - g^{n_W})
 
-from T on (g = gamma, n_T the discount length of the whole episode); J_W is core.realized_cost
+from T on (g = gamma, n_T the discount length of the whole episode); J_W is core.evaluation.realized_cost
 of the window. It is an estimate (stationarity of the last segment), not a bound; the report
 gives ``tail_estimate`` and ``infinite_horizon_estimate`` = J + tail with their intervals.
 In the 12 s case study the window is only [8.8, 12] s: it holds about ten transmissions (the
@@ -56,8 +56,8 @@ from tqdm import tqdm
 from selftrig_ros.core.config import CostParams, ProblemConfig
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError
 from selftrig_ros.core.policies import PeriodicPolicy, Policy
-from selftrig_ros.core.realized_cost import realized_cost
-from selftrig_ros.core.simulation import EpisodeConfig, EpisodeResult, simulate_episode
+from selftrig_ros.core.evaluation.realized_cost import realized_cost
+from selftrig_ros.core.evaluation.simulation import EpisodeConfig, EpisodeResult, simulate_episode
 
 RANDOM_INITIAL_ERROR_BOX = (2.0, 2.0, math.pi / 2)
 LONG_HORIZON = 60.0

@@ -22,12 +22,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from selftrig_ros.core.bellman import BellmanOperator, BellmanSettings
+from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError
-from selftrig_ros.core.particle_filter import ParticleFilter
+from selftrig_ros.core.estimation.particle_filter import ParticleFilter
 from selftrig_ros.core.policies import AdpPolicy
-from selftrig_ros.core.simulation import EpisodeConfig, simulate_episode
+from selftrig_ros.core.evaluation.simulation import EpisodeConfig, simulate_episode
 
 
 @dataclass(frozen=True, kw_only=True)

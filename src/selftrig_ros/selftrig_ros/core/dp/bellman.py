@@ -29,8 +29,8 @@ import numpy as np
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError
-from selftrig_ros.core.model import control_law, interval_outcome, wrap_angle
-from selftrig_ros.core.quadrature import golden_section_minimize, tensor_expectation_rule
+from selftrig_ros.core.dynamics.model import control_law, interval_outcome, wrap_angle
+from selftrig_ros.core.dp.quadrature import golden_section_minimize, tensor_expectation_rule
 from selftrig_ros.core.validation import as_batch
 
 ValueFunction = Callable[[np.ndarray], np.ndarray]

@@ -3,7 +3,7 @@
 With the transmitted reference w_hat fixed (one segment of the case study), the value is a
 function of the error x = (x1, x2, x3) alone. We represent it by its values on a regular grid
 (x1, x2 on [-b, b], x3 periodic on (-pi, pi]) and multilinear interpolation between nodes, and
-apply the exact Bellman operator of :mod:`selftrig_ros.core.bellman` (same e_w quadrature, same
+apply the exact Bellman operator of :mod:`selftrig_ros.core.dp.bellman` (same e_w quadrature, same
 flow, same tau bounds) at every node until sup |M V - V| < tol. The fixed point is the optimal
 value of the grid-discretised problem; its greedy policy is the reference the network's ADP
 policy is measured against.
@@ -36,12 +36,12 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from selftrig_ros.core.bellman import BellmanOperator, BellmanSettings, ValueFunction
+from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings, ValueFunction
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError, InvalidInputError
-from selftrig_ros.core.model import wrap_angle
+from selftrig_ros.core.dynamics.model import wrap_angle
 from selftrig_ros.core.policies import AdpPolicy
-from selftrig_ros.core.simulation import CASE_STUDY_INITIAL_ERROR
+from selftrig_ros.core.evaluation.simulation import CASE_STUDY_INITIAL_ERROR
 from selftrig_ros.core.validation import as_batch
 
 REFERENCE_SETTINGS = BellmanSettings(tau_grid=12, refine_starts=1, golden_iterations=14)
@@ -587,7 +587,7 @@ def segment_closed_loop(problem: ProblemConfig, tau_max, w_hat, interval: Callab
     """
     if episodes < 2 or not (horizon > 0 and math.isfinite(horizon)):
         raise ConfigError(f"need episodes >= 2 and a finite horizon > 0, got {episodes!r}, {horizon!r}")
-    from selftrig_ros.core.model import control_law, interval_outcome
+    from selftrig_ros.core.dynamics.model import control_law, interval_outcome
 
     w_hat = as_batch(w_hat, 2, "segment reference")[0]
     operator = BellmanOperator(problem=problem, tau_max=tau_max)

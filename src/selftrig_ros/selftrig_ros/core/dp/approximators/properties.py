@@ -8,7 +8,7 @@ import numpy as np
 
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ShapeError
-from selftrig_ros.core.approximators.base import ValueApproximator, _Normaliser, _WIDTH, _positive_int
+from selftrig_ros.core.dp.approximators.base import ValueApproximator, _Normaliser, _WIDTH, _positive_int
 from selftrig_ros.core.validation import finite_number
 
 # --------------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ import torch
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError
 from selftrig_ros.core.validation import as_batch, finite_number
-from selftrig_ros.core.approximators.base import _Normaliser, _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _log_cost_inputs, _positive_int, _settings
+from selftrig_ros.core.dp.approximators.base import _Normaliser, _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _log_cost_inputs, _positive_int, _settings
 
 @_settings
 class MLPSettings:

@@ -23,8 +23,8 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import torch
 
-from selftrig_ros.core.approximators import ValueApproximator, desired_properties, make_approximator
-from selftrig_ros.core.bellman import BellmanOperator, BellmanSettings, FlooredValue
+from selftrig_ros.core.dp.approximators import ValueApproximator, desired_properties, make_approximator
+from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings, FlooredValue
 from selftrig_ros.core.config import ProblemConfig, from_mapping
 from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.validation import as_batch
@@ -310,7 +310,7 @@ class LowerBoundedValue(_BaselinedValue):
     """V(f) = V_lb(w_hat) + inner(f): an approximator that learns the excess over the lower bound.
 
     Implements the ValueApproximator protocol by delegation; ``predict`` is a
-    :class:`~selftrig_ros.core.bellman.FlooredValue`, so Bellman operators for the same problem
+    :class:`~selftrig_ros.core.dp.bellman.FlooredValue`, so Bellman operators for the same problem
     and tau_max provider skip the per-successor lookup of V_lb. The saved state and config are
     the inner approximator's (the model card records the baseline, see core.models.load_value_network).
     """

@@ -10,7 +10,7 @@ import torch
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.validation import as_batch, finite_number
-from selftrig_ros.core.approximators.base import (_WIDTH, ValueApproximator, _config_dict, _settings,
+from selftrig_ros.core.dp.approximators.base import (_WIDTH, ValueApproximator, _config_dict, _settings,
                                                   _step_scale)
 
 
@@ -22,7 +22,7 @@ class CostBankSettings:
     approximator configuration per knot (any kind but ``cost_bank``): member k is a value network
     for the single sampling cost S_k, on features (N, 5), predicting the value's excess over the
     lower bound S_k V_lb1(w_hat), which is what a network trained for S_k with the
-    ``sampling_lower_bound`` baseline learns (core.value_iteration.LowerBoundedValue).
+    ``sampling_lower_bound`` baseline learns (core.dp.value_iteration.LowerBoundedValue).
     """
 
     knots: tuple = ()
@@ -47,7 +47,7 @@ class CostBankSettings:
 
     @property
     def sampling_cost_range(self) -> tuple[float, float]:
-        """(S_1, S_K): the costs the bank answers for (core.value_iteration.SamplingCostConditionedValue)."""
+        """(S_1, S_K): the costs the bank answers for (core.dp.value_iteration.SamplingCostConditionedValue)."""
         return (self.knots[0], self.knots[-1])
 
 

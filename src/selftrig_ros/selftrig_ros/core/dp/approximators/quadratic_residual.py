@@ -11,7 +11,7 @@ import torch
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError, ShapeError
 from selftrig_ros.core.validation import as_batch, finite_number
-from selftrig_ros.core.approximators.base import _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _domain_box, _log_cost_inputs, _positive_int, _settings
+from selftrig_ros.core.dp.approximators.base import _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _domain_box, _log_cost_inputs, _positive_int, _settings
 
 @_settings
 class QuadraticResidualSettings:

@@ -3,12 +3,12 @@
 One episode runs the loop the nodes run (plant_sim, reference_generator, particle_filter and the
 trigger controller), in the same order and with the same core objects:
 
-1. R2 follows a seeded :class:`~selftrig_ros.core.reference.ReferenceTrajectory` (nominal
+1. R2 follows a seeded :class:`~selftrig_ros.core.dynamics.reference.ReferenceTrajectory` (nominal
    schedule + piecewise-constant disturbance); R1 is integrated exactly with the held input
-   (:func:`~selftrig_ros.core.model.advance_pose`), event to event.
-2. At a transmission instant t_i (the first at t = 0) the :class:`~selftrig_ros.core.sensor.Sensor`
+   (:func:`~selftrig_ros.core.dynamics.model.advance_pose`), event to event.
+2. At a transmission instant t_i (the first at t = 0) the :class:`~selftrig_ros.core.dynamics.sensor.Sensor`
    samples y_hat = x + nu and w_hat = w_p + n_w, or loses the transmission.
-3. The :class:`~selftrig_ros.core.particle_filter.ParticleFilter` predicts over t_i - t_{i-1} with
+3. The :class:`~selftrig_ros.core.estimation.particle_filter.ParticleFilter` predicts over t_i - t_{i-1} with
    the input held since t_{i-1} and the w_hat received before, then updates with y_hat
    (predict-only when the transmission was lost); the first received transmission initialises it.
 4. The policy decides on the estimate mean and the latest w_hat: u is held from t_i, and the next
@@ -41,12 +41,12 @@ import numpy as np
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError
-from selftrig_ros.core.model import advance_pose, tracking_error, wrap_angle
-from selftrig_ros.core.particle_filter import FilterSettings, ParticleFilter
+from selftrig_ros.core.dynamics.model import advance_pose, tracking_error, wrap_angle
+from selftrig_ros.core.estimation.particle_filter import FilterSettings, ParticleFilter
 from selftrig_ros.core.policies import Policy
-from selftrig_ros.core.realized_cost import RealizedCost, realized_cost
-from selftrig_ros.core.reference import ReferenceSchedule, ReferenceTrajectory
-from selftrig_ros.core.sensor import Sensor
+from selftrig_ros.core.evaluation.realized_cost import RealizedCost, realized_cost
+from selftrig_ros.core.dynamics.reference import ReferenceSchedule, ReferenceTrajectory
+from selftrig_ros.core.dynamics.sensor import Sensor
 from selftrig_ros.core.validation import finite_number
 
 #: R2's initial world pose (reference_generator's default) [m, m, rad].
@@ -155,7 +155,7 @@ class EpisodeResult:
         (NaN for lost transmissions).
     transmission_times : (R,) received transmission instants (the bag's measurement stamps).
     reference_knots (P,), reference_velocities (P, 2): R2's true input, constant from each knot.
-    cost : realized cost of the episode (core.realized_cost).
+    cost : realized cost of the episode (core.evaluation.realized_cost).
     """
 
     times: np.ndarray

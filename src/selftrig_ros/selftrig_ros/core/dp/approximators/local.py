@@ -10,7 +10,7 @@ import torch
 
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError
-from selftrig_ros.core.approximators.base import FEATURES, _Normaliser, _PREDICT_CHUNK, _WIDTH, _as_targets, _axis_counts, _check_state, _config_dict, _settings, _step_scale
+from selftrig_ros.core.dp.approximators.base import FEATURES, _Normaliser, _PREDICT_CHUNK, _WIDTH, _as_targets, _axis_counts, _check_state, _config_dict, _settings, _step_scale
 from selftrig_ros.core.validation import finite_number
 
 @_settings

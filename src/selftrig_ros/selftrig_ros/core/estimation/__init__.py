@@ -1,0 +1,1 @@
+"""State estimation from noisy, intermittent measurements: the particle filter."""
