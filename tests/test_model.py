@@ -6,9 +6,9 @@ import pytest
 from selftrig_ros.core.config import CostParams, Gains
 from selftrig_ros.core.dynamics.model import (
     control_law,
-    discounted_stage_cost,
     error_derivative,
     flow,
+    interval_outcome,
     tracking_error,
     wrap_angle,
 )
@@ -79,7 +79,7 @@ def test_stage_cost_gauss_legendre_matches_fine_simpson():
     assert smooth.sum() >= 32
     x, u, w_true, tau = x[smooth], u[smooth], w_true[smooth], tau[smooth]
     cost = CostParams()
-    fine = discounted_stage_cost(x, u, w_true, tau, cost, order=64)
+    fine = interval_outcome(x, u, w_true, tau, cost, order=64)[0]
     # Composite Simpson on a fine grid of the exact flow is an independent check of Gauss-Legendre.
     grid = np.linspace(0.0, 1.0, 2001)
     times = tau[:, None] * grid[None, :]
@@ -91,7 +91,7 @@ def test_stage_cost_gauss_legendre_matches_fine_simpson():
     simpson_weights[2:-1:2] = 2
     simpson = tau * (integrand @ simpson_weights) / (3 * (grid.size - 1))
     np.testing.assert_allclose(fine, simpson, rtol=1e-10)
-    np.testing.assert_allclose(discounted_stage_cost(x, u, w_true, tau, cost, order=8), fine, rtol=1e-7)
+    np.testing.assert_allclose(interval_outcome(x, u, w_true, tau, cost, order=8)[0], fine, rtol=1e-7)
 
 
 def test_control_law_is_finite_at_zero_heading_error():

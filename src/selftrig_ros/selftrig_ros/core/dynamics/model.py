@@ -246,18 +246,6 @@ def interval_outcome(
     return running, states[..., -1, :]
 
 
-def discounted_stage_cost(
-    x: np.ndarray,
-    u: np.ndarray,
-    w_true: np.ndarray,
-    tau: np.ndarray,
-    cost: CostParams,
-    order: int = 8,
-) -> np.ndarray:
-    """The running cost part of :func:`interval_outcome`, shape (N,)."""
-    return interval_outcome(x, u, w_true, tau, cost, order)[0]
-
-
 def advance_pose(pose: np.ndarray, velocity: np.ndarray, t: np.ndarray) -> np.ndarray:
     """World pose of a unicycle after moving with constant (v, w) for time t, eq. (16) exactly.
 
