@@ -1,12 +1,16 @@
 """Latency of one trigger decision: core.policies.AdpPolicy.decide for one state, one thread.
 
-The value network is models/value_net.pt when present, else a freshly initialised MLP from
-``make_approximator({"kind": "mlp"}, ...)`` (the same architecture and cost; the values, hence
-the chosen tau, differ). ``torch.set_num_threads(1)`` as in the ROS nodes. Every decision is
+The value network is ``--model`` (default models/value_net.pt for the paper problem; a missing
+default falls back to a freshly initialised MLP from ``make_approximator({"kind": "mlp"}, ...)``,
+the same architecture and cost, other values), checked against ``--problem`` with
+``--sampling-cost``: with the shipped cost bank (``--model models/value_net_tradeoff_s.pt
+--problem tradeoff --sampling-cost 0.05``) an S between two members evaluates both, the slowest
+decision the bank has. ``--runs N`` repeats the measurement N times in a row (the target must
+hold in each). ``torch.set_num_threads(1)`` as in the ROS nodes. Every decision is
 at a different state (x uniform on [-1, 1]^2 x [-pi, pi], w_hat uniform on the Domain box) and
 is timed alone with perf_counter_ns after a warm-up. OpenBLAS runs one thread, as in the nodes. Target: p99 <= 1 ms.
 
-    .venv/bin/python benchmarks/bench_decision.py [--decisions 5000] [--profile] [--out FILE]
+    .venv/bin/python benchmarks/bench_decision.py [--decisions 5000] [--runs 5] [--profile] [--out FILE]
 """
 
 from __future__ import annotations
@@ -27,9 +31,9 @@ import torch
 
 from selftrig_ros.core.dp.approximators import make_approximator
 from selftrig_ros.core.config import ProblemConfig
-from selftrig_ros.core.paths import default_models_dir
+from selftrig_ros.core.paths import VALUE_NET_FILE, default_models_dir
 from selftrig_ros.core.policies import AdpPolicy
-from selftrig_ros.core.stability.taumax import make_tau_max
+from selftrig_ros.core.problem import build_tau_max, load_problem
 
 from bench_bellman import sample_states
 
@@ -37,16 +41,17 @@ TARGET_P99_MS = 1.0
 WARMUP = 50
 
 
-def value_network(problem: ProblemConfig, tau_max):
-    """(approximator, description): models/value_net.pt if present, else a seeded fresh MLP."""
-    path = default_models_dir() / "value_net.pt"
-    if path.exists():
+def value_network(problem: ProblemConfig, tau_max, model: Path | None):
+    """(approximator, description): ``model`` (default models/value_net.pt; a seeded fresh MLP
+    when that default is missing), checked against ``problem`` and ``tau_max``."""
+    path = model if model is not None else default_models_dir() / VALUE_NET_FILE
+    if model is not None or path.exists():
         from selftrig_ros.core.models import load_value_network
 
         network, _ = load_value_network(path, problem, tau_max)
-        return network, f"trained network {path.name}"
+        return network, f"trained network {path.name}, S = {problem.cost.sampling_cost:g}"
     network = make_approximator({"kind": "mlp"}, domain=problem.domain, rng=np.random.default_rng(1))
-    return network, "freshly initialised MLP (models/value_net.pt missing)"
+    return network, f"freshly initialised MLP ({VALUE_NET_FILE} missing)"
 
 
 def profile_top(policy: AdpPolicy, x: np.ndarray, w_hat: np.ndarray, top: int = 12) -> list[dict]:
@@ -64,11 +69,10 @@ def profile_top(policy: AdpPolicy, x: np.ndarray, w_hat: np.ndarray, top: int = 
     return sorted(rows, key=lambda row: row["own_us_per_decision"], reverse=True)[:top]
 
 
-def run(decisions: int, seed: int, profile: bool) -> dict:
+def run(decisions: int, seed: int, profile: bool, problem: ProblemConfig, model: Path | None = None) -> dict:
     torch.set_num_threads(1)
-    problem = ProblemConfig()
-    tau_max = make_tau_max("lmi", problem)
-    network, network_name = value_network(problem, tau_max)
+    tau_max = build_tau_max(problem)
+    network, network_name = value_network(problem, tau_max, model)
     policy = AdpPolicy(problem=problem, tau_max=tau_max, value_fn=network.predict)
     x, w_hat = sample_states(problem, decisions + WARMUP, seed)
     for xi, wi in zip(x[:WARMUP], w_hat[:WARMUP]):
@@ -83,7 +87,7 @@ def run(decisions: int, seed: int, profile: bool) -> dict:
     result = {
         "benchmark": "AdpPolicy.decide, one state, torch.set_num_threads(1)",
         "value_function": network_name,
-        "tau_max": "lmi",
+        "tau_max": problem.tau_max.text(),
         "decisions": decisions,
         "p50_ms": float(np.median(ms)),
         "p90_ms": float(np.percentile(ms, 90)),
@@ -104,15 +108,27 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--profile", action="store_true", help="profile even when the target is met")
     parser.add_argument("--out", type=Path, default=None, help="JSON output (default: print only)")
+    parser.add_argument("--model", type=Path, default=None, help="value network (default models/value_net.pt)")
+    parser.add_argument("--problem", default="paper", help="problem preset or YAML file the network is checked against")
+    parser.add_argument("--sampling-cost", type=float, default=None, help="S (default: the problem's)")
+    parser.add_argument("--runs", type=int, default=1, help="measurements in a row; the target must hold in each")
     args = parser.parse_args(argv)
-    if args.decisions < 1:
-        parser.error(f"--decisions must be >= 1, got {args.decisions}")
-    result = run(args.decisions, args.seed, args.profile)
+    if args.decisions < 1 or args.runs < 1:
+        parser.error(f"--decisions and --runs must be >= 1, got {args.decisions} and {args.runs}")
+    overrides = [] if args.sampling_cost is None else [f"cost.sampling_cost={args.sampling_cost!r}"]
+    problem = load_problem(args.problem, overrides)
+    runs = []
+    for index in range(args.runs):
+        runs.append(run(args.decisions, args.seed + index, args.profile and index == 0, problem, args.model))
+        print(f"decision (run {index + 1} of {args.runs}): p50 {runs[-1]['p50_ms']:.3f} ms, p99 "
+              f"{runs[-1]['p99_ms']:.3f} ms over {args.decisions} (target p99 <= {TARGET_P99_MS} ms: "
+              f"{'met' if runs[-1]['meets_target'] else 'MISSED'})", flush=True)
+    # The first run's fields (what RESULTS.md quotes), with every run's p99 and the verdict over all.
+    result = runs[0] | {"runs": args.runs, "p99_ms_per_run": [r["p99_ms"] for r in runs],
+                        "meets_target": all(r["meets_target"] for r in runs)}
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"decision: p50 {result['p50_ms']:.3f} ms, p99 {result['p99_ms']:.3f} ms over {args.decisions} "
-          f"(target p99 <= {TARGET_P99_MS} ms: {'met' if result['meets_target'] else 'MISSED'})")
     for row in result.get("profile_top_own_time", []):
         print(f"  {row['own_us_per_decision']:8.1f} us own {row['calls_per_decision']:5.1f} calls  {row['function']}")
     return result

@@ -1,14 +1,18 @@
 """Fleet capacity: how many robots keep schedule at real time on this machine, and where the CPU goes.
 
-For each fleet size N and executor (nodes.runtime.EXECUTORS), one lockstep run of the graph at
-real-time factor 1 (``selftrig graph --robots N``: one plant_sim, a reference generator, filter
-and controller per robot), no recorder. Measured side by side in one invocation:
+For each fleet size N, executor (nodes.runtime.EXECUTORS) and mode (lockstep, free-running), one
+run of the graph at real-time factor 1 (``selftrig graph --robots N``: one plant_sim, a reference
+generator, filter and controller per robot), no recorder. Measured side by side in one invocation:
 
 * ``sim_per_wall``: sim seconds per wall second over the steady window, from /clock as this
   process receives it. Lockstep holds sim time at every transmission until the answer came, so
-  a graph that cannot keep up runs slower than real time instead of losing samples; the runs
-  set plant_sim's ``catch_up`` (holds made up afterwards).
+  a graph that cannot keep up runs slower than real time instead of losing samples; the lockstep
+  runs set plant_sim's ``catch_up`` (holds made up afterwards). Free-running, sim time follows
+  the wall clock and a late answer shows as a late schedule instead.
 * ``lockstep_timeouts``: lockstep waits that expired (the plant's log); any is a missed answer.
+* ``missed``: the plant's counts (its last /diagnostics) of schedules that arrived after their
+  instant (``late_schedules``), of transmissions at the fallback interval because no schedule
+  came (``fallback_transmissions``) and of watchdog stops, summed over the robots.
 * ``cores``: CPU seconds of every process of the run per wall second over the steady window
   (from ``STEADY_SKIP`` s after the start of sim time to ``STEADY_SKIP`` s before its end), and
   the share of each kind of node.
@@ -17,9 +21,10 @@ and controller per robot), no recorder. Measured side by side in one invocation:
 * ``costs``: one recorded run of ``--cost-robots`` robots at 4x: every robot's realized cost
   against the single-robot Monte-Carlo band, and its streams' completeness.
 
-A fleet size *keeps schedule* when sim_per_wall >= 0.97 and no lockstep wait expired.
+A fleet size *keeps schedule* when sim_per_wall >= 0.97, no lockstep wait expired and nothing
+was missed.
 
-    .venv/bin/python benchmarks/bench_fleet.py --robots 1 2 4 8 --executors single events
+    .venv/bin/python benchmarks/bench_fleet.py --robots 1 2 4 8 --executors single events --modes lockstep free
 
 The last row runs the largest fleet with ``--compare-policy`` (periodic, the parameter file's
 period), for the network load (transmissions per second of the whole fleet) against adp's.
@@ -43,6 +48,8 @@ KEEP_RATIO = 0.97
 TARGET_ROBOTS = 8
 _LOG_STAMP = re.compile(r"^\[\w+\] \[(\d+\.\d+)\] \[plant_sim\]: (.*)$")
 _TRANSMISSIONS = re.compile(r"reached after (\d+) transmissions")
+#: The plant's /diagnostics counters (per robot, prefixed robotk/ in a fleet) of a missed schedule.
+MISSED_KEYS = ("late_schedules", "fallback_transmissions", "watchdog_stops")
 
 
 def _cpu_seconds(pid: int) -> float | None:
@@ -73,11 +80,13 @@ def _plant_events(log: Path) -> dict[str, float]:
 
 
 class ClockWatch:
-    """The latest /clock of the run, in this process (a private rclpy context on the run's domain)."""
+    """The latest /clock and the plant's latest /diagnostics values of the run, in this process
+    (a private rclpy context on the run's domain)."""
 
     def __init__(self, domain_id: int) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
+        from diagnostic_msgs.msg import DiagnosticArray
         from rosgraph_msgs.msg import Clock
 
         from selftrig_ros.nodes.messages import stamp_ns, topic_qos
@@ -89,8 +98,19 @@ class ClockWatch:
         self.sim_ns = 0
         self.node.create_subscription(Clock, CLOCK, lambda msg: setattr(self, "sim_ns", stamp_ns(msg.clock)),
                                       topic_qos(CLOCK, 100))
+        self.plant_values: dict[str, str] = {}
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 50)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+
+    def _on_diagnostics(self, array) -> None:
+        for status in array.status:
+            if status.name.lstrip("/").endswith("plant_sim"):
+                self.plant_values.update({kv.key: kv.value for kv in status.values})
+
+    def missed(self) -> int:
+        """Missed schedules over every robot (:data:`MISSED_KEYS`), from the plant's latest counts."""
+        return sum(int(value) for key, value in self.plant_values.items() if key.rsplit("/", 1)[-1] in MISSED_KEYS)
 
     def spin_until(self, deadline: float) -> None:
         while time.monotonic() < deadline:
@@ -102,10 +122,13 @@ class ClockWatch:
         self.context.try_shutdown()
 
 
-def run_one(robots: int, executor: str, policy: str, duration: float, log_root: Path, domain_id: int) -> dict:
-    log_dir = log_root / f"{executor}_{policy}_{robots}"
+def run_one(robots: int, executor: str, policy: str, duration: float, log_root: Path, domain_id: int,
+            mode: str = "lockstep") -> dict:
+    log_dir = log_root / f"{mode}_{executor}_{policy}_{robots}"
     overrides = run_overrides(duration=duration, real_time_factor=1.0, policy=policy, executor=executor)
-    overrides["plant_sim"]["catch_up"] = True  # holds made up: sim time keeps pace with real time
+    overrides["plant_sim"]["lockstep"] = mode == "lockstep"
+    if mode == "lockstep":
+        overrides["plant_sim"]["catch_up"] = True  # holds made up: sim time keeps pace with real time
     graph = Graph(domain_id=domain_id, log_dir=log_dir, overrides=overrides, nodes=GRAPH_NODES, robots=robots)
     plant_log = log_dir / "plant_sim.log"
     samples: list[tuple[float, int, dict[str, float]]] = []  # (wall, sim ns, CPU seconds by process)
@@ -123,6 +146,7 @@ def run_one(robots: int, executor: str, policy: str, duration: float, log_root: 
             samples.append((time.monotonic(), clock.sim_ns,
                             {key: _cpu_seconds(p.process.pid) for key, p in graph.processes.items()}))
         result = graph.wait(timeout=60.0 + 3.0 * duration)
+        clock.spin_until(time.monotonic() + 0.5)  # the plant's last /diagnostics, sent at the end
     finally:
         graph.stop()
         clock.close()
@@ -135,11 +159,12 @@ def run_one(robots: int, executor: str, policy: str, duration: float, log_root: 
             per_kind[kind] = per_kind.get(kind, 0.0) + (last[key] - first[key]) / (t1 - t0)
     # Over the steady window, from the clock itself: start-up and the end of the run excluded.
     sim_per_wall = (sim1 - sim0) / 1e9 / (t1 - t0)
-    keeps = result.ok and sim_per_wall >= KEEP_RATIO and events["timeouts"] == 0
-    return {"robots": robots, "executor": executor, "policy": policy, "ok": result.ok,
+    missed = clock.missed()
+    keeps = result.ok and sim_per_wall >= KEEP_RATIO and events["timeouts"] == 0 and missed == 0
+    return {"robots": robots, "executor": executor, "policy": policy, "mode": mode, "ok": result.ok,
             "sim_per_wall": round(sim_per_wall, 3),
             "tx_per_s": round(events.get("transmissions", 0) / duration, 3),
-            "lockstep_timeouts": events["timeouts"], "cores": round(sum(per_kind.values()), 3),
+            "lockstep_timeouts": events["timeouts"], "missed": missed, "cores": round(sum(per_kind.values()), 3),
             "cores_per_robot": round(sum(per_kind.values()) / robots, 3),
             "cores_by_node": {k: round(v, 3) for k, v in sorted(per_kind.items())}, "keeps_schedule": keeps,
             "problems": result.problems}
@@ -183,6 +208,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--robots", type=int, nargs="+", default=[1, 2, 4, 8])
     parser.add_argument("--executors", nargs="+", default=["single", "events"], choices=("single", "events"))
+    parser.add_argument("--modes", nargs="+", default=["lockstep", "free"], choices=("lockstep", "free"),
+                        help="plant_sim lockstep (default) or free-running (lockstep false)")
     parser.add_argument("--compare-policy", default="periodic", choices=("tau_max", "periodic", "event", "none"),
                         help="also run the largest fleet with this policy (last executor): the network load "
                              "against adp's")
@@ -197,22 +224,26 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(f"--duration must exceed {2 * STEADY_SKIP:g} s")
     rows = []
     for robots in args.robots:
-        for executor in args.executors:  # side by side: every executor at each size before the next
-            rows.append(run_one(robots, executor, "adp", args.duration, args.log_dir, DOMAIN_ID))
-            print(json.dumps(rows[-1]), flush=True)
+        for mode in args.modes:  # side by side: every mode and executor at each size before the next
+            for executor in args.executors:
+                rows.append(run_one(robots, executor, "adp", args.duration, args.log_dir, DOMAIN_ID, mode))
+                print(json.dumps(rows[-1]), flush=True)
     if args.compare_policy != "none":
         rows.append(run_one(max(args.robots), args.executors[-1], args.compare_policy, args.duration, args.log_dir,
-                            DOMAIN_ID))
+                            DOMAIN_ID, args.modes[0]))
         print(json.dumps(rows[-1]), flush=True)
     costs = None
     if args.cost_robots:
         costs = fleet_costs(args.cost_robots, args.cost_duration, 4.0, args.cost_episodes, args.log_dir, DOMAIN_ID)
         print(json.dumps(costs), flush=True)
     largest = {}
-    for executor in args.executors:
-        kept = [r["robots"] for r in rows if r["executor"] == executor and r["policy"] == "adp" and r["keeps_schedule"]]
-        largest[executor] = max(kept) if kept else 0
-        print(f"{executor}: largest fleet keeping schedule at real time: {largest[executor]}")
+    for mode in args.modes:
+        for executor in args.executors:
+            kept = [r["robots"] for r in rows if r["executor"] == executor and r["mode"] == mode
+                    and r["policy"] == "adp" and r["keeps_schedule"]]
+            key = f"{mode}, {executor}"
+            largest[key] = max(kept) if kept else 0
+            print(f"{key}: largest fleet keeping schedule at real time: {largest[key]}")
     result = {"duration": args.duration, "keep_ratio": KEEP_RATIO, "target_robots": TARGET_ROBOTS,
               "largest_fleet_keeping_schedule": largest, "rows": rows, "costs": costs,
               "meets_target": max(largest.values()) >= TARGET_ROBOTS}

@@ -33,7 +33,12 @@ sys.path.insert(0, str(HERE))
 # name -> (module, full arguments, --quick arguments); the order is the run order.
 BENCHMARKS = {
     "bellman": ("bench_bellman", ["--states", "20000", "--naive-states", "20"], ["--states", "200", "--naive-states", "2"]),
-    "decision": ("bench_decision", ["--decisions", "5000", "--profile"], ["--decisions", "200"]),
+    "decision": ("bench_decision", ["--decisions", "5000", "--runs", "5", "--profile"], ["--decisions", "200"]),
+    # The cost bank between two members (both evaluated): its slowest decision.
+    "decision_bank": ("bench_decision", ["--decisions", "5000", "--runs", "5", "--model", "models/value_net_tradeoff_s.pt",
+                                         "--problem", "tradeoff", "--sampling-cost", "0.05"],
+                      ["--decisions", "200", "--model", "models/value_net_tradeoff_s.pt", "--problem", "tradeoff",
+                       "--sampling-cost", "0.05"]),
     "training": (None, [], []),
     "filter": ("bench_filter", ["--steps", "5000"], ["--steps", "2000", "--particles", "100"]),
     "taumax": ("bench_taumax", [], ["--batch", "1000"]),
@@ -125,10 +130,14 @@ def summary_rows(results: dict) -> list[tuple[str, str, str, str]]:
         rows.append(("Bellman cross-check (max relative diff, Q at same tau / V)",
                      f"{check['q_at_naive_tau_max_relative_difference']:.1e} / {check['v_max_relative_difference']:.1e}",
                      f"<= {check['q_tolerance_relative']:.0e} / {check['v_tolerance_relative']:.0e}", _met(check["passed"])))
-    r = results.get("decision")
-    if r and "error" not in r:
-        rows.append((f"ADP decision latency, 1 thread ({r['decisions']} decisions), p50 / p99",
-                     f"{r['p50_ms']:.3f} / {r['p99_ms']:.3f} ms", f"p99 <= {r['target_p99_ms']:g} ms", _met(r["meets_target"])))
+    for key, what in (("decision", "ADP decision latency"), ("decision_bank", "ADP decision latency, cost bank")):
+        r = results.get(key)
+        if r and "error" not in r:
+            per_run = ", ".join(f"{p:.3f}" for p in r.get("p99_ms_per_run", [r["p99_ms"]]))
+            rows.append((f"{what} ({r['value_function']}), 1 thread ({r['decisions']} decisions), p50 / p99; "
+                         f"p99 of each of {r.get('runs', 1)} runs in a row",
+                         f"{r['p50_ms']:.3f} / {r['p99_ms']:.3f} ms; {per_run} ms", f"p99 <= {r['target_p99_ms']:g} ms in each",
+                         _met(r["meets_target"])))
     r = results.get("training")
     if r and "error" not in r:
         measured = (f"{_fmt(r['wall_time_s'])} s, {r['steps']} steps, converged={r['converged']}" if r["available"]
@@ -174,10 +183,12 @@ def summary_rows(results: dict) -> list[tuple[str, str, str, str]]:
     if r and "error" not in r:
         for row in r["rows"]:
             by_node = ", ".join(f"{k} {v:.2f}" for k, v in row["cores_by_node"].items())
-            rows.append((f"Fleet of {row['robots']} at real time, lockstep, {row['policy']}, {row['executor']} executor",
+            mode = row.get("mode", "lockstep")
+            rows.append((f"Fleet of {row['robots']} at real time, {mode}, {row['policy']}, {row['executor']} executor",
                          f"{row['sim_per_wall']:.3f} sim s per wall s, {row['lockstep_timeouts']} lockstep timeouts, "
+                         f"{row.get('missed', 0)} missed schedules, "
                          f"{row['cores']:.2f} cores ({by_node}), {row['tx_per_s']:.1f} transmissions/s",
-                         f">= {r['keep_ratio']:g} sim/wall, 0 timeouts", _met(row["keeps_schedule"])))
+                         f">= {r['keep_ratio']:g} sim/wall, 0 timeouts, 0 missed", _met(row["keeps_schedule"])))
         if r.get("costs"):
             c = r["costs"]
             rows.append((f"Fleet of {c['robots']}, recorded at {c['real_time_factor']:g}x: cost of each robot "
@@ -185,7 +196,7 @@ def summary_rows(results: dict) -> list[tuple[str, str, str, str]]:
                                                              for k, v in c["per_robot"].items()),
                          f"in the single-robot band {c['band']['low']:.1f} - {c['band']['high']:.1f}, streams complete",
                          _met(c["ok"] and all(v["in_band"] and v["streams_complete"] for v in c["per_robot"].values()))))
-        rows.append(("Fleet: largest keeping schedule at real time (per executor)",
+        rows.append(("Fleet: largest keeping schedule at real time (per mode and executor)",
                      ", ".join(f"{k}: {v}" for k, v in r["largest_fleet_keeping_schedule"].items()),
                      f">= {r['target_robots']} robots", _met(r["meets_target"])))
     r = results.get("recorder")
