@@ -108,9 +108,14 @@ class ClockWatch:
             if status.name.lstrip("/").endswith("plant_sim"):
                 self.plant_values.update({kv.key: kv.value for kv in status.values})
 
-    def missed(self) -> int:
-        """Missed schedules over every robot (:data:`MISSED_KEYS`), from the plant's latest counts."""
-        return sum(int(value) for key, value in self.plant_values.items() if key.rsplit("/", 1)[-1] in MISSED_KEYS)
+    def missed(self) -> dict[str, int]:
+        """Missed schedules summed over the robots, per key of :data:`MISSED_KEYS` (the plant's latest counts)."""
+        totals = dict.fromkeys(MISSED_KEYS, 0)
+        for key, value in self.plant_values.items():
+            name = key.rsplit("/", 1)[-1]
+            if name in totals:
+                totals[name] += int(value)
+        return totals
 
     def spin_until(self, deadline: float) -> None:
         while time.monotonic() < deadline:
@@ -135,7 +140,7 @@ def run_one(robots: int, executor: str, policy: str, duration: float, log_root: 
     clock = ClockWatch(domain_id)
     try:
         graph.start()
-        deadline = time.monotonic() + 120.0 + 3.0 * duration
+        deadline = time.monotonic() + 240.0 + 3.0 * duration  # beyond the plant's startup_timeout
         while not (plant_log.exists() and "ready" in _plant_events(plant_log)):
             if time.monotonic() > deadline:
                 raise RuntimeError(f"{robots} robots ({executor}): the graph did not start")
@@ -145,8 +150,12 @@ def run_one(robots: int, executor: str, policy: str, duration: float, log_root: 
             clock.spin_until(started + when)
             samples.append((time.monotonic(), clock.sim_ns,
                             {key: _cpu_seconds(p.process.pid) for key, p in graph.processes.items()}))
-        result = graph.wait(timeout=60.0 + 3.0 * duration)
-        clock.spin_until(time.monotonic() + 0.5)  # the plant's last /diagnostics, sent at the end
+        # Spin to the end (the plant's /diagnostics, its last one sent as it finishes), then stop all.
+        plant, end_by = graph.processes["plant_sim"].process, time.monotonic() + 60.0 + 3.0 * duration
+        while plant.poll() is None and time.monotonic() < end_by:
+            clock.spin_until(time.monotonic() + 0.1)
+        clock.spin_until(time.monotonic() + 0.5)
+        result = graph.wait(timeout=max(end_by - time.monotonic(), 0.0))
     finally:
         graph.stop()
         clock.close()
@@ -160,7 +169,9 @@ def run_one(robots: int, executor: str, policy: str, duration: float, log_root: 
     # Over the steady window, from the clock itself: start-up and the end of the run excluded.
     sim_per_wall = (sim1 - sim0) / 1e9 / (t1 - t0)
     missed = clock.missed()
-    keeps = result.ok and sim_per_wall >= KEEP_RATIO and events["timeouts"] == 0 and missed == 0
+    if not clock.plant_values:
+        raise RuntimeError(f"{robots} robots ({mode}, {executor}): no /diagnostics of plant_sim received")
+    keeps = result.ok and sim_per_wall >= KEEP_RATIO and events["timeouts"] == 0 and not any(missed.values())
     return {"robots": robots, "executor": executor, "policy": policy, "mode": mode, "ok": result.ok,
             "sim_per_wall": round(sim_per_wall, 3),
             "tx_per_s": round(events.get("transmissions", 0) / duration, 3),
@@ -226,11 +237,14 @@ def main(argv: list[str] | None = None) -> dict:
     for robots in args.robots:
         for mode in args.modes:  # side by side: every mode and executor at each size before the next
             for executor in args.executors:
-                rows.append(run_one(robots, executor, "adp", args.duration, args.log_dir, DOMAIN_ID, mode))
+                # A domain per run: a node that left without the DDS teardown (a reader did not
+                # acknowledge in time, nodes.runtime.shutdown) is a ghost in its domain for its
+                # lease, and an 8-robot run after such a run did not start within 60 s.
+                rows.append(run_one(robots, executor, "adp", args.duration, args.log_dir, DOMAIN_ID + len(rows), mode))
                 print(json.dumps(rows[-1]), flush=True)
     if args.compare_policy != "none":
         rows.append(run_one(max(args.robots), args.executors[-1], args.compare_policy, args.duration, args.log_dir,
-                            DOMAIN_ID, args.modes[0]))
+                            DOMAIN_ID + len(rows), args.modes[0]))
         print(json.dumps(rows[-1]), flush=True)
     costs = None
     if args.cost_robots:

@@ -186,7 +186,8 @@ def summary_rows(results: dict) -> list[tuple[str, str, str, str]]:
             mode = row.get("mode", "lockstep")
             rows.append((f"Fleet of {row['robots']} at real time, {mode}, {row['policy']}, {row['executor']} executor",
                          f"{row['sim_per_wall']:.3f} sim s per wall s, {row['lockstep_timeouts']} lockstep timeouts, "
-                         f"{row.get('missed', 0)} missed schedules, "
+                         + (", ".join(f"{v} {k.replace('_', ' ')}" for k, v in row["missed"].items()) + ", "
+                            if "missed" in row else "") +
                          f"{row['cores']:.2f} cores ({by_node}), {row['tx_per_s']:.1f} transmissions/s",
                          f">= {r['keep_ratio']:g} sim/wall, 0 timeouts, 0 missed", _met(row["keeps_schedule"])))
         if r.get("costs"):

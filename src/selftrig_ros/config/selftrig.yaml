@@ -38,7 +38,9 @@
     robots: [""]
     # hold t = 0 until these nodes matched every peer (nodes.readiness); the launchers add the recorder
     participants: ["reference_generator", "particle_filter", "trigger_controller"]
-    startup_timeout: 60.0          # wall seconds to wait for the graph at t = 0
+    # wall seconds to wait for the graph at t = 0: a fleet of 8 starts 25 processes, each controller
+    # about 6 s of CPU (torch, the LMI table, the network); it took over 60 s on a 2-core machine
+    startup_timeout: 180.0
     odometry_every: 5              # robot/odom + robot/path for viewers every 5th robot/pose sample (0: none)
     max_age: 5.0
     max_future: 0.05
@@ -102,7 +104,7 @@
     odom_max_age: 0.5              # [s]
     fallback_interval: 0.1         # [s]
     participants: ["reference_generator", "particle_filter", "trigger_controller"]
-    startup_timeout: 60.0
+    startup_timeout: 180.0
     max_age: 5.0
     max_future: 0.05
 

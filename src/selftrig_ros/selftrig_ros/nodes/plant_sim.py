@@ -167,7 +167,8 @@ class PlantParams:
     participants: tuple = param(("reference_generator", "particle_filter", "trigger_controller"),
                                 "nodes (names in the plant's namespace, or fully qualified) whose readiness the "
                                 "start waits for; add 'recorder' or an observer when there is one")
-    startup_timeout: float = param(60.0, "wall seconds to wait for the graph at t = 0", low=0.1, high=3600.0)
+    startup_timeout: float = param(180.0, "wall seconds to wait for the graph at t = 0 (a fleet of 8 took over "
+                                   "60 s to start on a 2-core machine)", low=0.1, high=3600.0)
     odometry_every: int = param(5, "robot/odom (and robot/path) for viewers every this many robot/pose samples "
                                 "(0: none)", low=0, high=1_000_000)
     max_age: float = param(5.0, "reject received stamps older than this [sim s] (0: no check)", low=0.0, high=1e6)

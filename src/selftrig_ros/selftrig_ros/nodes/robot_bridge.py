@@ -66,7 +66,7 @@ class BridgeParams:
     participants: tuple = param(("reference_generator", "particle_filter", "trigger_controller"),
                                 "nodes whose readiness the start waits for (names in this namespace or fully "
                                 "qualified); add the robot's odometry publisher when it takes part")
-    startup_timeout: float = param(60.0, "wall seconds to wait for the graph at the start", low=0.1, high=3600.0)
+    startup_timeout: float = param(180.0, "wall seconds to wait for the graph at the start", low=0.1, high=3600.0)
     max_age: float = param(5.0, "reject received stamps older than this [s] (0: no check)", low=0.0, high=1e6)
     max_future: float = param(0.05, "reject received stamps ahead of the clock by more than this [s]",
                               low=0.0, high=1e6)
