@@ -167,7 +167,7 @@ class _TensorProductApproximator:
         return _config_dict(self.kind, self.settings, self._normaliser.domain)
 
     def clone(self):
-        copy = type(self)(self.settings, self._normaliser.domain)
+        copy = type(self)(self.settings, self._normaliser.domain)  # type: ignore[call-arg]  # subclasses: (settings, domain)
         copy._coefficients[...] = self._coefficients
         copy._step_scale = self._step_scale
         return copy

@@ -225,7 +225,7 @@ class QuadraticResidualApproximator(_TorchParameters):
         p = self._views if numpy else p
         tril = np.tril if numpy else torch.tril
         slopes = self.settings.reference_slopes
-        out = np.zeros(phi.shape[0]) if numpy else torch.zeros(phi.shape[0], dtype=torch.float64)
+        out: Any = np.zeros(phi.shape[0]) if numpy else torch.zeros(phi.shape[0], dtype=torch.float64)
         for index, rows in groups:
             block = phi[rows]
             d = offsets[rows] if slopes else None
@@ -233,7 +233,7 @@ class QuadraticResidualApproximator(_TorchParameters):
                 constant = p["quadratic.constant"][index, knot]
                 linear = block @ p["quadratic.linear"][index, knot]
                 image = block @ tril(p["quadratic.cholesky"][index, knot])
-                if slopes:
+                if d is not None:  # reference_slopes
                     constant = constant + d @ p["quadratic.constant_slope"][index, knot]
                     linear = linear + ((block @ p["quadratic.linear_slope"][index, knot].T) * d).sum(1)
                     for axis in range(2):
