@@ -38,7 +38,7 @@ def policies(*periods):
 
 def run(chosen, episodes, **options):
     options.setdefault("config", CONFIG)
-    return evaluate(problem=PROBLEM, policies=chosen, episodes=episodes, seed=11, progress=False, **options)
+    return evaluate(problem=PROBLEM, policies=chosen, episodes=episodes, seed=11, **options)
 
 
 def test_summary_is_the_student_t_interval():
@@ -143,7 +143,7 @@ def test_random_initial_errors_are_drawn_in_the_documented_box():
 def test_bad_evaluation_arguments(options, match):
     arguments = {"episodes": 2, "seed": 0} | options
     with pytest.raises(ConfigError, match=match):
-        evaluate(problem=PROBLEM, policies=policies(), config=CONFIG, progress=False, **arguments)
+        evaluate(problem=PROBLEM, policies=policies(), config=CONFIG, **arguments)
 
 
 # ------------------------------------------------------------------------------------- CLI

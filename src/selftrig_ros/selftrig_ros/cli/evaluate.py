@@ -119,8 +119,14 @@ def run(args: argparse.Namespace) -> int:
         # Only after every argument was accepted, so that an error stays the only line.
         print(f"note: skipping adp/rollout: {skipped}", file=sys.stderr)
 
+    progress = None
+    if not args.no_progress and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        def progress(indices):
+            return tqdm(indices, desc="episodes", unit="ep", leave=False)
     report = evaluate(problem=problem, policies=policies, config=config, episodes=args.episodes, seed=args.seed,
-                      progress=not args.no_progress and sys.stderr.isatty(), initial=args.initial,
+                      progress=progress, initial=args.initial,
                       long_horizon=args.long_horizon)
     print(report.format_table())
     if args.json is not None:

@@ -47,11 +47,10 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 from scipy import stats
-from tqdm import tqdm
 
 from selftrig_ros.core.config import CostParams, ProblemConfig
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError
@@ -336,7 +335,7 @@ def evaluate(
     config: EpisodeConfig,
     episodes: int,
     seed: int,
-    progress: bool = True,
+    progress: Callable[[Iterable[int]], Iterable[int]] | None = None,
     initial: str = "case",
     long_horizon: bool = False,
     tail_window: float | None = None,
@@ -350,7 +349,7 @@ def evaluate(
     config : episode settings (its horizon and initial error are overridden by the variants).
     episodes : number of episodes per policy (>= 1; confidence intervals need >= 2).
     seed : base seed >= 0; episode k runs at seed (seed, k) for every policy.
-    progress : show a tqdm bar over episodes (stderr).
+    progress : wraps the loop over episode indices (the CLI passes a tqdm bar); None: no progress.
     initial : "case" (config's initial error) or "random" (:data:`RANDOM_INITIAL_ERROR_BOX`).
     long_horizon : run max(T, :data:`LONG_HORIZON`) seconds.
     tail_window : seconds at the end of each episode used for the tail estimate (> 0); None:
@@ -383,7 +382,8 @@ def evaluate(
     floor = feedforward_cost(config, problem.cost)
     samples: dict[str, dict[str, list[float]]] = {name: {metric: [] for metric in METRICS} for name in names}
     wall_time = dict.fromkeys(names, 0.0)
-    for episode in tqdm(range(int(episodes)), desc="episodes", unit="ep", disable=not progress, leave=False):
+    indices: Iterable[int] = range(int(episodes))
+    for episode in (indices if progress is None else progress(indices)):
         for name in names:
             started = time.perf_counter()
             result = simulate_episode(problem=problem, policy=policies[name], config=config, seed=(int(seed), episode))

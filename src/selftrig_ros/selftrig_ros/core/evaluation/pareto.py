@@ -443,7 +443,7 @@ def case_study_sweep(*, problem: ProblemConfig, tau_max, config: ParetoConfig, n
                                                          epsilon=config.event_epsilon)
     unit = with_sampling_cost(problem, 1.0)
     evaluation = evaluate(problem=unit, policies=policies, config=episode_config, episodes=config.case_study_episodes,
-                          seed=config.seed, progress=False)
+                          seed=config.seed)
     rows = []
     for name in policies:
         metrics = evaluation.metrics[name]
