@@ -32,7 +32,7 @@ KINDS = {
     "out_of_order": "out_of_order",
 }
 HUGE = 1e300
-FUTURE_S = 10.0   # ahead of the node clock (max_future is 0.05 s)
+FUTURE_S = 10.0   # ahead of the node clock (max_future: 1 s in the receivers, 0.05 s in the plant)
 STALE_S = 6.0     # behind the node clock (max_age is 5 s)
 BACKWARDS_S = 0.5  # earlier than the last accepted stamp on the topic, within max_age
 

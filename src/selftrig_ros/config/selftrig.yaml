@@ -77,7 +77,7 @@
     particles_max: 200
     command_wait: 0.5
     max_age: 5.0
-    max_future: 0.05
+    max_future: 1.0                # [sim s] the clock may lag data by lost /clock samples (nodes.gate)
 
 /**/trigger_controller:
   ros__parameters:
@@ -93,7 +93,7 @@
     event_sigma: 0.5               # event policy (runtime)
     event_epsilon: 0.05            # event policy (runtime)
     max_age: 5.0
-    max_future: 0.05
+    max_future: 1.0                # [sim s] the clock may lag data by lost /clock samples (nodes.gate)
 
 /**/robot_bridge:                 # in place of plant_sim, for a robot that publishes nav_msgs/Odometry
   ros__parameters:
@@ -106,7 +106,7 @@
     participants: ["reference_generator", "particle_filter", "trigger_controller"]
     startup_timeout: 180.0
     max_age: 5.0
-    max_future: 0.05
+    max_future: 1.0                # [sim s] the clock may lag data by lost /clock samples (nodes.gate)
 
 /**/recorder:
   ros__parameters:

@@ -6,7 +6,23 @@ stamp neither in the future (beyond ``max_future``) nor older than ``max_age`` r
 node clock, and a stamp earlier than the last accepted one on its topic: a restarted simulation
 (the node clock went back too), which calls the node's reset hook, or else a replayed/reordered
 message, which is rejected. Rejects are counted per (topic, reason) in /diagnostics and logged
-with a throttled warning; a subscriber never raises.
+with a throttled warning; a subscriber never raises. How far accepted stamps led the clock is in
+/diagnostics too (``latency/clock_lead/<topic>/{mean_s,max_s}``).
+
+How far ahead a receiver's clock may fall
+-----------------------------------------
+A receiver's clock is the latest /clock sample it took, and rclpy's time source takes /clock
+best-effort with depth 1 (hard-coded in rclpy), while the data topics are reliable. Normally a
+measurement leads the receiver's clock by less than one /clock period (here at most 6 ms of sim
+time at 10x beside a one-core CPU hog). When /clock samples are lost, the lead grows until the
+next sample arrives: with the recorder frozen for 1.5 s beside a hog, the particle filter's clock
+read 19.21 s when the measurement of 19.324 s came (0.114 s, 11 ms of wall time at 10x). In
+lockstep the plant publishes no /clock while it waits for the answer, so a receiver cannot wait
+for its clock to catch up: a bound below the lag the transport can cause stops the run. The
+receivers therefore admit :data:`RECEIVER_MAX_FUTURE_S` of sim time (100 ms of lost /clock at
+10x); what the check is for, a publisher on another clock (wall-time stamps, about 1.7e9 s, in a
+sim-time graph) or a corrupt stamp, is still rejected. The plant owns sim time and keeps a tight
+bound (its clock never lags).
 """
 
 from __future__ import annotations
@@ -19,6 +35,10 @@ from rclpy.node import Node
 from selftrig_ros.nodes.diagnostics import Diagnostics
 from selftrig_ros.nodes.messages import MAX_ABS_VALUE, NS_PER_S, stamp_ns
 
+RECEIVER_MAX_FUTURE_S = 1.0
+RECEIVER_MAX_FUTURE_HELP = ("reject stamps ahead of the node clock by more than this [sim s]; it covers the "
+                            "lag of a clock whose best-effort /clock samples were lost (nodes.gate)")
+
 
 class MessageGate:
     """Validates received messages against the node clock; counts and logs rejects.
@@ -28,7 +48,8 @@ class MessageGate:
     node : the owning node (its clock is the reference unless ``now_ns`` is given).
     diagnostics : where received / rejected counts go.
     max_future : a stamp may lead the node clock by at most this [s] (the /clock and data
-        messages travel on different topics, so a sample can overtake the clock tick).
+        messages travel on different topics, so a sample can overtake the clock tick, and lost
+        /clock samples leave the clock behind: see the module docstring).
     max_age : a stamp may lag the node clock by at most this [s] (0 disables the check).
     on_time_reset : called with the topic when a stamp is earlier than the last accepted one on
         that topic *and* the node clock is earlier than when that one was accepted (the simulation
@@ -79,6 +100,8 @@ class MessageGate:
             self.reject(topic, "future_stamp",
                         f"stamp {stamp / NS_PER_S:.6f} s is ahead of the clock {now / NS_PER_S:.6f} s")
             return None
+        if not allow_future:
+            self._diagnostics.latency(f"clock_lead/{topic.lstrip('/')}", max(stamp - now, 0) / NS_PER_S)
         if self.max_age_ns > 0 and now - stamp > self.max_age_ns:
             self.reject(topic, "stale_stamp",
                         f"stamp {stamp / NS_PER_S:.6f} s is older than {self.max_age_ns / NS_PER_S:g} s "

@@ -36,7 +36,7 @@ from std_msgs.msg import Header
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.estimation.particle_filter import FilterSettings, ParticleFilter
-from selftrig_ros.nodes.gate import MessageGate
+from selftrig_ros.nodes.gate import RECEIVER_MAX_FUTURE_HELP, RECEIVER_MAX_FUTURE_S, MessageGate
 from selftrig_ros.nodes.messages import (
     NS_PER_S,
     REFERENCE_FRAME,
@@ -85,7 +85,7 @@ class FilterParams:
     command_wait: float = param(0.5, "wall seconds to wait for the command of the previous transmission",
                                 low=0.0, high=60.0, read_only=False)
     max_age: float = param(5.0, "reject stamps older than this [sim s] (0: no check)", low=0.0, high=1e6)
-    max_future: float = param(0.05, "reject stamps ahead of the sim clock by more than this [s]", low=0.0, high=1e6)
+    max_future: float = param(RECEIVER_MAX_FUTURE_S, RECEIVER_MAX_FUTURE_HELP, low=0.0, high=1e6)
 
     def problem_config(self, explicit=None) -> ProblemConfig:
         """The problem of ``problem`` / ``problem_set``; refuses explicit noise parameters that disagree

@@ -26,9 +26,10 @@ watchdog deadline and ``duration``. /clock keeps to its grid (each instant once)
 published at transmission instants: a measurement is on the latency path to cmd_vel, and a
 receiver that handles a clock tick first makes it wait (about 0.6 ms per rclpy wake-up here).
 A receiver therefore sees a measurement up to one clock period (1 / ``clock_rate``, at most
-0.05 s: the range of ``clock_rate``) before its clock reaches the stamp, which the nodes'
-default ``max_future`` of 0.05 s admits. The one exception is the lockstep wait for a fresh
-reference sample, which publishes /clock at t_i so that the generator's sim-time timer fires.
+0.05 s: the range of ``clock_rate``) before its clock reaches the stamp, more when /clock samples
+are lost; the receivers' ``max_future`` (1 s, nodes.gate) admits both. The one exception is the
+lockstep wait for a fresh reference sample, which publishes /clock at t_i so that the generator's
+sim-time timer fires.
 
 Start-up handshake
 ------------------
@@ -143,7 +144,8 @@ class PlantParams:
     max_step: float = param(0.05, "largest wall interval credited to one tick [s] (load spikes)", low=1e-3, high=1.0)
     tick_period: float = param(0.002, "shortest wall interval between two simulation ticks [s]", low=1e-4, high=0.1)
     clock_rate: float = param(100.0, "/clock publication rate [Hz of sim time]; >= 20 so that the clock lags "
-                              "a measurement by at most the receivers' max_future (0.05 s)", low=20.0, high=10000.0)
+                              "a measurement by one period, well inside the receivers' max_future (1 s)",
+                              low=20.0, high=10000.0)
     pose_rate: float = param(50.0, "robot/pose publication rate [Hz of sim time]", low=0.1, high=10000.0)
     lockstep: bool = param(True, "hold sim time at each transmission until the controller answered", read_only=False)
     catch_up: bool = param(False, "lockstep: make up the wall time of each hold afterwards, so that sim time keeps "

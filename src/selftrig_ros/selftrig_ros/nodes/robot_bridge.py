@@ -42,7 +42,7 @@ from rclpy.timer import Timer
 from std_msgs.msg import Header
 
 from selftrig_ros.core.dynamics.model import advance_pose, tracking_error
-from selftrig_ros.nodes.gate import MessageGate
+from selftrig_ros.nodes.gate import RECEIVER_MAX_FUTURE_HELP, RECEIVER_MAX_FUTURE_S, MessageGate
 from selftrig_ros.nodes.messages import (NS_PER_S, REFERENCE_FRAME, ROBOT_FRAME, WORLD_FRAME, ReferencePairs,
                                          pose_values, quaternion_to_yaw, to_stamp, topic_qos, twist_values)
 from selftrig_ros.nodes.parameters import ConfiguredNode, ParameterError, param
@@ -68,8 +68,7 @@ class BridgeParams:
                                 "qualified); add the robot's odometry publisher when it takes part")
     startup_timeout: float = param(180.0, "wall seconds to wait for the graph at the start", low=0.1, high=3600.0)
     max_age: float = param(5.0, "reject received stamps older than this [s] (0: no check)", low=0.0, high=1e6)
-    max_future: float = param(0.05, "reject received stamps ahead of the clock by more than this [s]",
-                              low=0.0, high=1e6)
+    max_future: float = param(RECEIVER_MAX_FUTURE_S, RECEIVER_MAX_FUTURE_HELP, low=0.0, high=1e6)
 
     def __post_init__(self) -> None:
         for name in ("odom_topic", "robot_cmd_topic"):

@@ -32,7 +32,7 @@ from std_msgs.msg import Header
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ModelFileError
 from selftrig_ros.core.policies import Policy, held_input, make_policy
-from selftrig_ros.nodes.gate import MessageGate
+from selftrig_ros.nodes.gate import RECEIVER_MAX_FUTURE_HELP, RECEIVER_MAX_FUTURE_S, MessageGate
 from selftrig_ros.nodes.messages import (
     NS_PER_S,
     REFERENCE_FRAME,
@@ -86,7 +86,7 @@ class ControllerParams:
     nu_half_width: tuple = param((0.15, 0.15, 0.15), "half widths of the measurement noise box [m, m, rad] "
                                  "(problem: noise.nu_half_width)" + _CHECKED)
     max_age: float = param(5.0, "reject stamps older than this [sim s] (0: no check)", low=0.0, high=1e6)
-    max_future: float = param(0.05, "reject stamps ahead of the sim clock by more than this [s]", low=0.0, high=1e6)
+    max_future: float = param(RECEIVER_MAX_FUTURE_S, RECEIVER_MAX_FUTURE_HELP, low=0.0, high=1e6)
 
     def problem_config(self, explicit=None) -> ProblemConfig:
         """The problem of ``problem`` / ``problem_set``; refuses explicit parameters that disagree with it.
