@@ -30,8 +30,11 @@ MAX_ABS_VALUE = 1e6
 #: writer keeps only its last ``depth`` samples for a reader that has not acknowledged them: at
 #: 10x, /clock runs at 1 kHz of wall time, so the default depth of 10 lost every sample of a
 #: recorder stall longer than 10 ms (a one-hour run lost 198 of 360001 /clock samples that way,
-#: every other topic complete). 2000 samples hold 0.5 s of /clock at 40x.
-GRID_STREAM_DEPTH = 2000
+#: every other topic complete). 2000 samples (2 s at 10x) were not enough for the 1.5 s SIGSTOP
+#: of tests/test_faults_recorder.py beside a CPU hog (1 run in 12 lost 6 /clock samples from the
+#: start of the stall): the resumed recorder acknowledges only after the retransmissions reached
+#: it. 5000 hold 5 s of /clock at 10x, 1.25 s at 40x.
+GRID_STREAM_DEPTH = 5000
 
 
 #: Default history of the contract's endpoints. For a writer it is how many samples a reader
