@@ -128,10 +128,12 @@ class ClockWatch:
 
 
 def run_one(robots: int, executor: str, policy: str, duration: float, log_root: Path, domain_id: int,
-            mode: str = "lockstep") -> dict:
-    log_dir = log_root / f"{mode}_{executor}_{policy}_{robots}"
+            mode: str = "lockstep", clock_rate: float | None = None) -> dict:
+    log_dir = log_root / f"{mode}_{executor}_{policy}_{robots}" / f"clock_{clock_rate or 'default'}"
     overrides = run_overrides(duration=duration, real_time_factor=1.0, policy=policy, executor=executor)
     overrides["plant_sim"]["lockstep"] = mode == "lockstep"
+    if clock_rate is not None:
+        overrides["plant_sim"]["clock_rate"] = clock_rate
     if mode == "lockstep":
         overrides["plant_sim"]["catch_up"] = True  # holds made up: sim time keeps pace with real time
     graph = Graph(domain_id=domain_id, log_dir=log_dir, overrides=overrides, nodes=GRAPH_NODES, robots=robots)
@@ -172,7 +174,8 @@ def run_one(robots: int, executor: str, policy: str, duration: float, log_root: 
     if not clock.plant_values:
         raise RuntimeError(f"{robots} robots ({mode}, {executor}): no /diagnostics of plant_sim received")
     keeps = result.ok and sim_per_wall >= KEEP_RATIO and events["timeouts"] == 0 and not any(missed.values())
-    return {"robots": robots, "executor": executor, "policy": policy, "mode": mode, "ok": result.ok,
+    return {"robots": robots, "executor": executor, "policy": policy, "mode": mode, "clock_rate": clock_rate,
+            "ok": result.ok,
             "sim_per_wall": round(sim_per_wall, 3),
             "tx_per_s": round(events.get("transmissions", 0) / duration, 3),
             "lockstep_timeouts": events["timeouts"], "missed": missed, "cores": round(sum(per_kind.values()), 3),
@@ -225,6 +228,9 @@ def main(argv: list[str] | None = None) -> dict:
                         help="also run the largest fleet with this policy (last executor): the network load "
                              "against adp's")
     parser.add_argument("--duration", type=float, default=30.0, help="sim seconds per run (> 2 x STEADY_SKIP)")
+    parser.add_argument("--clock-rates", type=float, nargs="+", default=[None],
+                        help="plant_sim clock_rate values to run side by side [Hz of sim time] (default: the "
+                             "parameter file's); every node reads /clock, so its rate sets most wake-ups")
     parser.add_argument("--cost-robots", type=int, default=4, help="fleet size of the recorded cost run (0: none)")
     parser.add_argument("--cost-duration", type=float, default=12.0, help="sim seconds of the cost run")
     parser.add_argument("--cost-episodes", type=int, default=100, help="Monte-Carlo episodes of the cost band")
@@ -237,11 +243,13 @@ def main(argv: list[str] | None = None) -> dict:
     for robots in args.robots:
         for mode in args.modes:  # side by side: every mode and executor at each size before the next
             for executor in args.executors:
-                # A domain per run: a node that left without the DDS teardown (a reader did not
-                # acknowledge in time, nodes.runtime.shutdown) is a ghost in its domain for its
-                # lease, and an 8-robot run after such a run did not start within 60 s.
-                rows.append(run_one(robots, executor, "adp", args.duration, args.log_dir, DOMAIN_ID + len(rows), mode))
-                print(json.dumps(rows[-1]), flush=True)
+                for clock_rate in args.clock_rates:
+                    # A domain per run: a node that left without the DDS teardown (a reader did not
+                    # acknowledge in time, nodes.runtime.shutdown) is a ghost in its domain for its
+                    # lease, and an 8-robot run after such a run did not start within 60 s.
+                    rows.append(run_one(robots, executor, "adp", args.duration, args.log_dir, DOMAIN_ID + len(rows),
+                                        mode, clock_rate))
+                    print(json.dumps(rows[-1]), flush=True)
     if args.compare_policy != "none":
         rows.append(run_one(max(args.robots), args.executors[-1], args.compare_policy, args.duration, args.log_dir,
                             DOMAIN_ID + len(rows), args.modes[0]))
@@ -253,11 +261,12 @@ def main(argv: list[str] | None = None) -> dict:
     largest = {}
     for mode in args.modes:
         for executor in args.executors:
-            kept = [r["robots"] for r in rows if r["executor"] == executor and r["mode"] == mode
-                    and r["policy"] == "adp" and r["keeps_schedule"]]
-            key = f"{mode}, {executor}"
-            largest[key] = max(kept) if kept else 0
-            print(f"{key}: largest fleet keeping schedule at real time: {largest[key]}")
+            for clock_rate in args.clock_rates:
+                kept = [r["robots"] for r in rows if r["executor"] == executor and r["mode"] == mode
+                        and r["clock_rate"] == clock_rate and r["policy"] == "adp" and r["keeps_schedule"]]
+                key = f"{mode}, {executor}" + (f", /clock {clock_rate:g} Hz" if clock_rate is not None else "")
+                largest[key] = max(kept) if kept else 0
+                print(f"{key}: largest fleet keeping schedule at real time: {largest[key]}")
     result = {"duration": args.duration, "keep_ratio": KEEP_RATIO, "target_robots": TARGET_ROBOTS,
               "largest_fleet_keeping_schedule": largest, "rows": rows, "costs": costs,
               "meets_target": max(largest.values()) >= TARGET_ROBOTS}

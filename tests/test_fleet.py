@@ -1,4 +1,5 @@
-"""A fleet as processes: one plant_sim simulating robot1 ... robotN on one /clock, three nodes per robot.
+"""A fleet as processes: one plant_sim simulating robot1 ... robotN on one /clock, three nodes per
+robot, the nodes of one kind hosted by one process (launcher.plan_graph).
 
 The single robot is the fleet of one (no second code path), and lockstep makes a fleet run as
 deterministic as a single one: robot k of a fleet draws the noise streams it would draw alone
@@ -50,7 +51,7 @@ def test_a_fleet_runs_every_robot_completely_and_robot1_as_if_alone(tmp_path):
         executable(name)
     single_bag, _ = _run(tmp_path, "single", SINGLE_DOMAIN, 1)
     fleet_bag, fleet = _run(tmp_path, "fleet", FLEET_DOMAIN, ROBOTS)
-    assert len(fleet.returncodes) == 2 + 3 * ROBOTS  # one plant, one recorder, three nodes per robot
+    assert len(fleet.returncodes) == 2 + 3  # one plant, one recorder, one process per kind of robot node
 
     alone = _true_errors(single_bag, "")
     assert len(alone) >= 5

@@ -116,11 +116,13 @@ def test_arguments_become_typed_overrides_as_in_selftrig_graph(launch_file, tmp_
     assert nodes["recorder"]["parameters"][1]["bag_path"] == str(tmp_path / "bag")
 
 
-def test_a_fleet_is_one_plant_and_three_nodes_per_robot_namespace(launch_file, fleet_launch_file, tmp_path):
+def test_a_fleet_is_one_plant_and_one_process_per_kind_hosting_every_robot(launch_file, fleet_launch_file, tmp_path):
     _, nodes = _nodes(launch_file, robots="3", namespace="/lab", record=str(tmp_path / "bag"))
     robot_nodes = ("reference_generator", "particle_filter", "trigger_controller")
-    expected = {"lab/plant_sim", "lab/recorder"} | {f"lab/robot{k}/{n}" for k in (1, 2, 3) for n in robot_nodes}
-    assert set(nodes) == expected
+    assert set(nodes) == {"lab/plant_sim", "lab/recorder"} | set(robot_nodes)
+    for name in robot_nodes:  # no namespace remap: it would move every hosted node
+        assert nodes[name]["namespace"] is None
+        assert nodes[name]["arguments"] == ["--namespaces", "/lab/robot1", "/lab/robot2", "/lab/robot3"]
     plant = nodes["lab/plant_sim"]["parameters"][1]
     assert plant["robots"] == ["robot1", "robot2", "robot3"]
     assert sorted(plant["participants"]) == sorted([f"robot{k}/{n}" for k in (1, 2, 3) for n in robot_nodes]
@@ -128,7 +130,8 @@ def test_a_fleet_is_one_plant_and_three_nodes_per_robot_namespace(launch_file, f
     topics = nodes["lab/recorder"]["parameters"][1]["topics"]
     assert "robot3/selftrig/measurement" in topics and "/clock" in topics and "selftrig/measurement" not in topics
     declared, fleet = _nodes(fleet_launch_file)
-    assert declared["robots"] == "4" and len(fleet) == 1 + 4 * 3
+    assert declared["robots"] == "4" and len(fleet) == 1 + 3
+    assert fleet["particle_filter"]["arguments"] == ["--namespaces"] + [f"/robot{k}" for k in range(1, 5)]
 
 
 @pytest.mark.parametrize("argument, value, reason", [("duration", "long", "not a number"), ("robots", "two", "integer"),
@@ -159,3 +162,23 @@ def test_the_foxglove_layout_shows_only_contract_topics():
                    for topic in re.findall(r'inputs = \["([^"]+)"\]', source["sourceCode"]))
     ids = set(json.dumps(layout["layout"]).split('"'))
     assert set(panels) <= ids, "every configured panel is placed in the layout"
+
+
+@pytest.mark.parametrize("argv", [["node", "--namespaces"], ["node", "--namespaces", "robot1"],
+                                  ["node", "--namespaces", "/robot1", "/robot1"], ["node", "--namespaces", "//x"]])
+def test_a_hosting_process_refuses_bad_namespaces_by_name(argv):
+    pytest.importorskip("rclpy")
+    from selftrig_ros.nodes.parameters import ParameterError
+    from selftrig_ros.nodes.runtime import hosted_namespaces
+
+    with pytest.raises(ParameterError, match="--namespaces needs distinct absolute namespaces"):
+        hosted_namespaces(argv + ["--ros-args", "-p", "seed:=1"])
+
+
+def test_a_hosting_process_reads_its_namespaces_before_the_ros_arguments():
+    pytest.importorskip("rclpy")
+    from selftrig_ros.nodes.runtime import hosted_namespaces
+
+    assert hosted_namespaces(["node", "--ros-args", "-p", "seed:=1"]) is None
+    assert hosted_namespaces(["node", "--namespaces", "/a/robot1", "/robot2", "--ros-args", "-r",
+                              "__node:=particle_filter"]) == ("/a/robot1", "/robot2")

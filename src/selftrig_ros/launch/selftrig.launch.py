@@ -30,7 +30,7 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from selftrig_ros.launcher import GRAPH_NODES, plan_graph, run_overrides
+from selftrig_ros.launcher import GRAPH_NODES, NAMESPACES_OPTION, plan_graph, run_overrides
 
 ARGUMENTS = {
     "namespace": "namespace of every node, e.g. /lab (empty: none)",
@@ -78,8 +78,12 @@ def _nodes(context):
     nodes = {}
     for planned in plan_graph(names, overrides, robots=robots):
         namespace = "/".join(part for part in (base, planned.namespace) if part)
+        # A fleet's robot nodes of one kind share a process, each node in its robot's namespace
+        # (launcher.plan_graph); a namespace remap would move all of them, so none is given.
+        hosted = [NAMESPACES_OPTION] + ["/" + "/".join(p for p in (base, robot) if p) for robot in planned.hosted]
         nodes[planned.key] = Node(package="selftrig_ros", executable=planned.executable, name=planned.executable,
-                                  namespace=f"/{namespace}" if namespace else None,
+                                  namespace=f"/{namespace}" if namespace and not planned.hosted else None,
+                                  arguments=hosted if planned.hosted else None,
                                   parameters=[params_file] + ([planned.parameters] if planned.parameters else []),
                                   output="screen")
     return list(nodes.values()) + [

@@ -4,8 +4,9 @@ The same executables that ``ros2 run`` / ``ros2 launch`` would start (the colcon
 ``lib/selftrig_ros/<node>``) run with ``--ros-args --params-file <yaml> -p name:=value ...``.
 :func:`plan_graph` says which processes a run has, in which namespace, with which overrides; the
 launch files use the same plan. A fleet of N robots is one plant_sim (one /clock) simulating
-robot1 ... robotN, and per robot a reference generator, filter and controller in ``/robotk``;
-one robot (N = 1) is the fleet of one, in the graph's own namespace.
+robot1 ... robotN, and per robot a reference generator, filter and controller in ``/robotk``,
+the nodes of one kind in one process; one robot (N = 1) is the fleet of one, in the graph's own
+namespace.
 The run ends when plant_sim exits (it reaches ``duration``); the other nodes then get SIGINT,
 SIGTERM after ``stop_timeout``, SIGQUIT (stack dump to the node's log) after another and SIGKILL
 1 s later. Any node that exits
@@ -35,6 +36,9 @@ from selftrig_ros.core.errors import SelftrigError
 GRAPH_NODES = ("reference_generator", "plant_sim", "particle_filter", "trigger_controller")
 #: The nodes of which a fleet runs one per robot (in the robot's namespace).
 ROBOT_NODES = ("reference_generator", "particle_filter", "trigger_controller")
+#: Command-line option (before ``--ros-args``) of a robot node's process that hosts one node per
+#: robot of a fleet: ``particle_filter --namespaces /robot1 /robot2 --ros-args ...``.
+NAMESPACES_OPTION = "--namespaces"
 #: The largest fleet `selftrig graph --robots` and fleet.launch.py accept.
 MAX_ROBOTS = 64
 #: The nodes that coordinate the start-up handshake: plant_sim (a simulated robot, which also
@@ -141,12 +145,25 @@ def fleet_topics(robots: tuple[str, ...]) -> list[str]:
 
 @dataclass(frozen=True)
 class PlannedNode:
-    """One process of a run: ``key`` names it (``particle_filter``, ``robot2/particle_filter``)."""
+    """One process of a run: ``key`` names it (``particle_filter``, ``plant_sim``).
+
+    ``hosted`` are the robot namespaces (relative to the graph's) of a fleet process that runs one
+    node per robot (``--namespaces``, nodes.runtime.run_node); empty for a process of one node in
+    ``namespace``.
+    """
 
     key: str
     executable: str
     namespace: str
     parameters: dict[str, Any]
+    hosted: tuple[str, ...] = ()
+
+    @property
+    def node_keys(self) -> list[str]:
+        """The readiness names of the process's nodes (``robot2/particle_filter``, ``plant_sim``)."""
+        if self.hosted:
+            return [f"{robot}/{self.executable}" for robot in self.hosted]
+        return [f"{self.namespace}/{self.executable}" if self.namespace else self.executable]
 
 
 def plan_graph(nodes: tuple[str, ...], overrides: Mapping[str, Mapping[str, Any]] | None = None, *,
@@ -154,7 +171,9 @@ def plan_graph(nodes: tuple[str, ...], overrides: Mapping[str, Mapping[str, Any]
     """The processes of a run of ``nodes`` for a fleet of ``robots`` (shared by Graph and the launch files).
 
     Every node of :data:`ROBOT_NODES` in ``nodes`` runs once per robot, in the robot's namespace
-    (none for one robot); the others (plant_sim or robot_bridge, the recorder) once, in the
+    (none for one robot); in a fleet the nodes of one kind share a process (``hosted``): 4
+    processes for any fleet size instead of 3 per robot, each a DDS participant that discovers all
+    the others. The others (plant_sim or robot_bridge, the recorder) run once, in the
     graph's namespace. ``overrides`` are per executable and apply to each of its processes. The
     coordinator gets ``robots`` (plant_sim) and ``participants``: every other process and the
     ``observers``, unless ``overrides`` set them; a fleet's recorder records every robot's topics.
@@ -180,8 +199,7 @@ def plan_graph(nodes: tuple[str, ...], overrides: Mapping[str, Mapping[str, Any]
     for node in nodes:
         parameters = dict(overrides.get(node, {}))
         if node in ROBOT_NODES:
-            planned += [PlannedNode(f"{robot}/{node}" if robot else node, node, robot, dict(parameters))
-                        for robot in names]
+            planned.append(PlannedNode(node, node, "", parameters, hosted=names if robots > 1 else ()))
         else:
             if node == "recorder" and robots > 1:
                 parameters.setdefault("topics", fleet_topics(names))
@@ -189,8 +207,8 @@ def plan_graph(nodes: tuple[str, ...], overrides: Mapping[str, Mapping[str, Any]
     coordinator = next(p for p in planned if p.executable == coordinators[0])
     if coordinator.executable == "plant_sim":
         coordinator.parameters.setdefault("robots", list(names))
-    coordinator.parameters.setdefault("participants", [p.key for p in planned if p is not coordinator]
-                                      + list(observers))
+    coordinator.parameters.setdefault("participants", [key for p in planned if p is not coordinator
+                                                       for key in p.node_keys] + list(observers))
     return planned
 
 
@@ -269,7 +287,10 @@ class Graph:
     def command(self, key: str) -> list[str]:
         """The command line of process ``key`` (a node, or ``robotk/<node>`` in a fleet)."""
         planned = self.plan[key]
-        command = [str(self.executable(planned.executable)), "--ros-args", "--params-file", str(self.params_file)]
+        command = [str(self.executable(planned.executable))]
+        if planned.hosted:
+            command += [NAMESPACES_OPTION] + [f"/{robot}" for robot in planned.hosted]
+        command += ["--ros-args", "--params-file", str(self.params_file)]
         if planned.namespace:
             command += ["-r", f"__ns:=/{planned.namespace}"]
         if self.realtime_priority and planned.executable in REALTIME_NODES:

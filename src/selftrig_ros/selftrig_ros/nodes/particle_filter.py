@@ -300,7 +300,7 @@ def _pose(x: np.ndarray) -> Pose:
 
 
 def main(args=None) -> int:
-    return run_node(ParticleFilterNode, args)
+    return run_node(ParticleFilterNode, args, hostable=True)
 
 
 if __name__ == "__main__":

@@ -142,7 +142,7 @@ class ReferenceGenerator(ConfiguredNode):
 
 
 def main(args=None) -> int:
-    return run_node(ReferenceGenerator, args)
+    return run_node(ReferenceGenerator, args, hostable=True)
 
 
 if __name__ == "__main__":

@@ -225,14 +225,14 @@ def wait_for_all_acked(publishers, timeout: float, *, interruptible: bool = True
     return not pending
 
 
-def shutdown(executor, node) -> bool:
+def shutdown(executor, nodes: list) -> bool:
     """Tear down in the order rclpy itself uses (its global executor, ros2/demos' composition
-    demos): ``executor.shutdown()``, then the node, then the context; each step bounded.
+    demos): ``executor.shutdown()``, then the nodes, then the context; each step bounded.
 
-    First the node announces its readiness declaration once more (``node.readiness``, when it
+    First every node announces its readiness declaration once more (``node.readiness``, when it
     has one: every node of a run reads that topic), and its readers get :data:`SHUTDOWN_ACK_LIMIT`
-    to acknowledge what it sent; then ``node.close_outputs()`` (when the node has one: the
-    recorder's bag) runs. When a reader did not acknowledge in time, the DDS teardown is left out
+    (for all the nodes together) to acknowledge what they sent; then ``node.close_outputs()``
+    (when the node has one: the recorder's bag) runs. When a reader did not acknowledge in time, the DDS teardown is left out
     and False is returned: the caller then ends the process with :func:`exit_without_teardown`.
     The announcement makes every participant of the run a reader to hear from, not only those of
     the node's own data: the DDS teardown writes to every participant (below), so a node whose
@@ -260,28 +260,31 @@ def shutdown(executor, node) -> bool:
     _interrupt_startup = False
     context = executor.context if executor is not None else rclpy.utilities.get_default_context()
     acknowledged = True
-    if node is not None and context.ok():
-        readiness = getattr(node, "readiness", None)
-        if readiness is not None:
-            readiness.announce()
-        acknowledged = wait_for_all_acked(list(node.publishers), SHUTDOWN_ACK_LIMIT, interruptible=False)
-    close_outputs = getattr(node, "close_outputs", None)
-    if close_outputs is not None:
-        close_outputs()
+    if nodes and context.ok():
+        for node in nodes:
+            readiness = getattr(node, "readiness", None)
+            if readiness is not None:
+                readiness.announce()
+        acknowledged = wait_for_all_acked([p for node in nodes for p in node.publishers], SHUTDOWN_ACK_LIMIT,
+                                          interruptible=False)
+    for node in nodes:
+        close_outputs = getattr(node, "close_outputs", None)
+        if close_outputs is not None:
+            close_outputs()
     if not acknowledged:
-        node.get_logger().warning(
+        nodes[0].get_logger().warning(
             f"a reader did not acknowledge within {SHUTDOWN_ACK_LIMIT} s (not reading: a suspended "
             "process?): leaving without the DDS teardown, which could block on it")
         return False
     if executor is not None:
-        if node is not None:
+        for node in nodes:
             # Detach first: destroy_node() ends by waking the node's executor, and waking an
             # EventsExecutor that is shut down hung until the stop watchdog's 3 s once in five
             # rounds of the graph tests (a reference generator; stack: Node.destroy_node ->
             # _wake_executor).
             node.executor = None
         executor.shutdown(timeout_sec=SPIN_PERIOD)
-    if node is not None:
+    for node in nodes:
         node.destroy_node()
     context.try_shutdown()
     context.destroy()
@@ -301,8 +304,38 @@ def exit_without_teardown(code: int) -> None:
     os._exit(code)
 
 
-def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, *, deadline: float = math.inf,
-             interrupt_startup: bool = True, finish: Callable[[Any, Any], None] | None = None) -> int:
+def hosted_namespaces(args: list[str] | None) -> tuple[str, ...] | None:
+    """The absolute namespaces after ``--namespaces`` in ``args`` (sys.argv when None), or None.
+
+    A fleet runs one process per kind of robot node instead of one per robot (launcher.plan_graph):
+    ``particle_filter --namespaces /robot1 /robot2 --ros-args ...`` hosts two particle filters,
+    each with its own parameters, topics, clock and diagnostics, on one executor and one DDS
+    participant.
+
+    Raises
+    ------
+    ParameterError
+        The option without a namespace, a namespace given twice, or one that is not absolute.
+    """
+    from rclpy.utilities import remove_ros_args
+
+    from selftrig_ros.launcher import NAMESPACES_OPTION
+    from selftrig_ros.nodes.parameters import ParameterError
+
+    plain = remove_ros_args(args=list(sys.argv if args is None else args))[1:]
+    if NAMESPACES_OPTION not in plain:
+        return None
+    namespaces = tuple(plain[plain.index(NAMESPACES_OPTION) + 1:])
+    bad = [ns for ns in namespaces if not ns.startswith("/") or ns.startswith("//") or ns.startswith("-")]
+    if not namespaces or bad or len(set(namespaces)) != len(namespaces):
+        raise ParameterError(f"{NAMESPACES_OPTION} needs distinct absolute namespaces (/robot1 /robot2 ...), "
+                             f"got {list(namespaces)}")
+    return namespaces
+
+
+def run_node(node_factory: Callable[..., Node], args: list[str] | None = None, *, deadline: float = math.inf,
+             interrupt_startup: bool = True, finish: Callable[[Any, Any], None] | None = None,
+             hostable: bool = False) -> int:
     """The ros2/demos (demo_nodes_py, Jazzy) main skeleton; returns the process exit code.
 
     SIGINT and SIGTERM end the spin loop between callbacks (:func:`install_stop_signals`), or
@@ -312,17 +345,27 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, *,
     ``finish(node, executor)`` runs after a stop, before the shutdown (the recorder writes what
     is still queued). Invalid parameters (:class:`ParameterError`) or other start-up errors
     (model files, an existing bag path, ...) are logged and give exit code 1.
+
+    With ``hostable`` (the robot nodes) the process builds one node per namespace of
+    :func:`hosted_namespaces` (``node_factory(namespace=...)``) on one executor, that of the
+    first node's ``executor`` parameter; an error of any of them ends the process.
     """
-    node = executor = None
+    nodes: list[Node] = []
+    executor = None
     code = 0
     try:
         init_without_signal_handlers(args, interrupt_startup=interrupt_startup)
-        node = node_factory()
-        executor = make_executor(node.get_parameter("executor").value)
-        executor.add_node(node)
+        namespaces = hosted_namespaces(args) if hostable else None
+        if namespaces is None:
+            nodes.append(node_factory())
+        for namespace in namespaces or ():
+            nodes.append(node_factory(namespace=namespace))
+        executor = make_executor(nodes[0].get_parameter("executor").value)
+        for node in nodes:
+            executor.add_node(node)
         spin_until_stopped(executor, deadline=deadline)
         if finish is not None:
-            finish(node, executor)
+            finish(nodes[0], executor)
     except (ExternalShutdownException, RunComplete, KeyboardInterrupt):
         pass
     except (SelftrigError, ValueError, OSError) as exc:
@@ -330,7 +373,7 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, *,
         rclpy.logging.get_logger(node_factory.__module__.rsplit(".", 1)[-1]).error(f"{type(exc).__name__}: {exc}")
         code = 1
     finally:
-        torn_down = shutdown(executor, node)
+        torn_down = shutdown(executor, nodes)
     if not torn_down:
         exit_without_teardown(code)
     return code

@@ -295,7 +295,7 @@ class TriggerController(ConfiguredNode):
 
 
 def main(args=None) -> int:
-    return run_node(TriggerController, args)
+    return run_node(TriggerController, args, hostable=True)
 
 
 if __name__ == "__main__":
