@@ -204,13 +204,14 @@ def spin_until_stopped(executor, *, deadline: float = math.inf) -> None:
 SHUTDOWN_ACK_LIMIT = 0.6
 
 
-def wait_for_all_acked(publishers, timeout: float, *, interruptible: bool = True) -> bool:
+def wait_for_all_acked(publishers, timeout: float, *, interruptible: bool = True) -> list[str]:
     """Wait until every reliable reader acknowledged what ``publishers`` sent, at most ``timeout``
     wall seconds in all, in slices of :data:`SPIN_PERIOD`; a SIGINT/SIGTERM ends the wait at once
     unless ``interruptible`` is False (the wait at shutdown, which a signal started).
 
     For waits inside a callback (the plant's last samples): ``publisher.wait_for_all_acked``
-    blocks in DDS and the stop flag is not looked at meanwhile. True when all were acknowledged.
+    blocks in DDS and the stop flag is not looked at meanwhile. Returns the topics of the
+    publishers still waiting (empty when all were acknowledged).
     """
     from rclpy.duration import Duration
 
@@ -222,7 +223,7 @@ def wait_for_all_acked(publishers, timeout: float, *, interruptible: bool = True
             break
         if pending[0].wait_for_all_acked(Duration(seconds=min(SPIN_PERIOD, remaining))):
             pending.pop(0)
-    return not pending
+    return [publisher.topic_name for publisher in pending]
 
 
 def shutdown(executor, nodes: list) -> bool:
@@ -259,22 +260,22 @@ def shutdown(executor, nodes: list) -> bool:
     global _interrupt_startup
     _interrupt_startup = False
     context = executor.context if executor is not None else rclpy.utilities.get_default_context()
-    acknowledged = True
+    unacknowledged: list[str] = []
     if nodes and context.ok():
         for node in nodes:
             readiness = getattr(node, "readiness", None)
             if readiness is not None:
                 readiness.announce()
-        acknowledged = wait_for_all_acked([p for node in nodes for p in node.publishers], SHUTDOWN_ACK_LIMIT,
-                                          interruptible=False)
+        unacknowledged = wait_for_all_acked([p for node in nodes for p in node.publishers], SHUTDOWN_ACK_LIMIT,
+                                            interruptible=False)
     for node in nodes:
         close_outputs = getattr(node, "close_outputs", None)
         if close_outputs is not None:
             close_outputs()
-    if not acknowledged:
+    if unacknowledged:
         nodes[0].get_logger().warning(
-            f"a reader did not acknowledge within {SHUTDOWN_ACK_LIMIT} s (not reading: a suspended "
-            "process?): leaving without the DDS teardown, which could block on it")
+            f"a reader of {unacknowledged[0]} did not acknowledge within {SHUTDOWN_ACK_LIMIT} s (not reading: "
+            "a suspended process?): leaving without the DDS teardown, which could block on it")
         return False
     if executor is not None:
         for node in nodes:
