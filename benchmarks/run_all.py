@@ -10,7 +10,11 @@ in turn with its own arguments (each also writes its JSON under build/bench/), t
 Training is not run here (it takes minutes): its wall time to the stopping rule is read from the
 model card models/value_net.json when present.
 
-    .venv/bin/python benchmarks/run_all.py [--only bellman,decision] [--quick] [--out FILE]
+``--merge`` keeps the other benchmarks of an existing ``--out`` and replaces only those run now;
+each benchmark's date, commit and load average are kept with it (``measured``), and RESULTS.md
+says which were measured when.
+
+    .venv/bin/python benchmarks/run_all.py [--only bellman,decision] [--merge] [--quick] [--out FILE]
 """
 
 from __future__ import annotations
@@ -227,6 +231,25 @@ def summary_rows(results: dict) -> list[tuple[str, str, str, str]]:
     return rows
 
 
+#: Machine facts that differ between runs, kept per benchmark when results are merged.
+MEASURED_KEYS = ("date_utc", "git_commit", "load_average_start", "load_average_end")
+
+
+def merged(previous: dict, current: dict) -> dict:
+    """``current`` with the benchmarks of ``previous`` that it did not run (and their ``measured``
+    facts: a document without them measured all of its benchmarks with its own machine facts)."""
+    kept = [name for name in previous.get("results", {}) if name not in current["results"]]
+    measured = previous.get("measured") or {name: {key: previous["machine"].get(key) for key in MEASURED_KEYS}
+                                           for name in previous.get("results", {})}
+    document = dict(current)
+    document["results"] = {**{name: previous["results"][name] for name in kept}, **current["results"]}
+    document["measured"] = {**{name: measured[name] for name in kept}, **current["measured"]}
+    document["benchmarks"] = kept + current["benchmarks"]
+    document["benchmark_wall_s"] = {**{name: previous.get("benchmark_wall_s", {}).get(name) for name in kept},
+                                    **current["benchmark_wall_s"]}
+    return document
+
+
 def results_markdown(document: dict) -> str:
     machine = document["machine"]
     start, end = machine["load_average_start"], machine["load_average_end"]
@@ -239,6 +262,13 @@ def results_markdown(document: dict) -> str:
         f"the core count, tail percentiles (p99) include waits for a core.",
     ]
     results = document["results"]
+    by_run: dict[tuple, list[str]] = {}
+    for name, facts in document.get("measured", {}).items():
+        by_run.setdefault((facts["date_utc"], facts["git_commit"]), []).append(name)
+    if len(by_run) > 1:  # merged (--merge): say which rows come from which run
+        notes.append("Merged from several runs: " + "; ".join(
+            f"{', '.join(names)} measured {date} (commit {(commit or '')[:10]})"
+            for (date, commit), names in sorted(by_run.items())) + "; the machine facts above are the latest run's.")
     if "bellman" in results and "error" not in results["bellman"]:
         notes.append(f"Bellman value function: {results['bellman']['value_function']}.")
     if "decision" in results and "error" not in results["decision"]:
@@ -262,6 +292,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", default=None, metavar="NAME[,NAME]",
                         help=f"run a subset of: {', '.join(BENCHMARKS)}")
     parser.add_argument("--quick", action="store_true", help="smoke mode: tiny sizes (for tests, not results)")
+    parser.add_argument("--merge", action="store_true",
+                        help="keep the other benchmarks of an existing --out, replace those run now")
     args = parser.parse_args(argv)
     names = list(BENCHMARKS)
     if args.only:
@@ -286,8 +318,11 @@ def main(argv: list[str] | None = None) -> int:
             print(results[name]["error"], file=sys.stderr)
         seconds[name] = time.perf_counter() - began
     machine["load_average_end"] = list(os.getloadavg())
+    measured = {name: {key: machine[key] for key in MEASURED_KEYS} for name in names}
     document = {"machine": machine, "quick": args.quick, "benchmarks": names, "wall_s": time.perf_counter() - started,
-                "benchmark_wall_s": seconds, "results": results}
+                "benchmark_wall_s": seconds, "results": results, "measured": measured}
+    if args.merge and args.out.is_file():
+        document = merged(json.loads(args.out.read_text()), document)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(document, indent=2, default=str) + "\n")
     markdown = results_markdown(document)

@@ -38,3 +38,24 @@ def test_run_all_rejects_an_unknown_benchmark(tmp_path):
         [sys.executable, str(REPO / "benchmarks" / "run_all.py"), "--only", "nonsense", "--out", str(tmp_path / "r.json")],
         cwd=REPO, capture_output=True, text=True, timeout=60)
     assert completed.returncode == 2 and "nonsense" in completed.stderr
+
+
+def test_merge_keeps_the_other_benchmarks_with_their_own_dates():
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import run_all
+
+    def document(date: str, results: dict) -> dict:
+        facts = {"date_utc": date, "git_commit": date, "load_average_start": [0.0] * 3, "load_average_end": [0.0] * 3}
+        return {"machine": dict(facts, nproc=2, platform="p", python="3", numpy="n", scipy="s", torch="t"),
+                "quick": False, "benchmarks": list(results), "wall_s": 1.0,
+                "benchmark_wall_s": {name: 1.0 for name in results}, "results": results,
+                "measured": {name: facts for name in results}}
+
+    old = document("2026-12-15", {"fleet": {"error": "old"}, "filter": {"error": "kept"}})
+    old.pop("measured")  # a document from before --merge: its own facts hold for all its benchmarks
+    new = document("2026-12-21", {"fleet": {"error": "new"}})
+    both = run_all.merged(old, new)
+    assert both["results"] == {"filter": {"error": "kept"}, "fleet": {"error": "new"}}
+    assert both["measured"]["filter"]["date_utc"] == "2026-12-15"
+    assert both["measured"]["fleet"]["date_utc"] == "2026-12-21"
+    assert "filter measured 2026-12-15" in run_all.results_markdown(both)
