@@ -1,4 +1,4 @@
-"""The nodes' Fast DDS profile: a 50 ms writer heartbeat, set only when the user set no profiles file."""
+"""The nodes' Fast DDS profile: a 250 ms writer heartbeat, set only when the user set no profiles file."""
 
 from __future__ import annotations
 
@@ -13,14 +13,14 @@ from selftrig_ros.nodes.runtime import FAST_DDS_PROFILES_ENV, use_fast_dds_profi
 NS = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 
 
-def test_the_shipped_profile_is_set_and_gives_every_writer_a_50_ms_heartbeat():
+def test_the_shipped_profile_is_set_and_gives_every_writer_a_250_ms_heartbeat():
     environ: dict[str, str] = {}
     use_fast_dds_profile(environ)
     root = ET.parse(environ[FAST_DDS_PROFILES_ENV[0]]).getroot()
     writer = root.find("p:data_writer", NS)
     assert writer is not None and writer.get("is_default_profile") == "true"
     period = writer.find("p:times/p:heartbeatPeriod", NS)
-    assert (int(period.find("p:sec", NS).text), int(period.find("p:nanosec", NS).text)) == (0, 50_000_000)
+    assert (int(period.find("p:sec", NS).text), int(period.find("p:nanosec", NS).text)) == (0, 250_000_000)
 
 
 @pytest.mark.parametrize("environ", [{"FASTRTPS_DEFAULT_PROFILES_FILE": "/etc/mine.xml"},

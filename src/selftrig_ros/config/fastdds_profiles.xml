@@ -8,16 +8,19 @@
   is 3 s, and a sample that is not followed by many others waits for that heartbeat: at the end
   of a run the last /diagnostics, schedule or readiness sample was acknowledged 0.7-2.9 s after it
   was written, longer than the 0.6 s a stopping node waits, so every node left without the DDS
-  teardown. 50 ms: acknowledged within about one period, at the cost of a heartbeat every 50 ms
-  only while a writer has unacknowledged samples. If you bring your own profiles file, copy this
-  element into its default data_writer profile.
+  teardown. 250 ms: acknowledged within about one period, at the cost of a heartbeat every 250 ms
+  only while a writer has unacknowledged samples. 50 ms was tried first and lost a whole stream
+  of a recorder frozen for 1.5 s (from the freeze on: 3 of 20 runs of
+  tests/test_faults_recorder.py's stall test; 0 of 20 with 250 ms): every writer then sent a
+  heartbeat every 50 ms into the frozen reader's shared-memory port. If you bring your own
+  profiles file, copy this element into its default data_writer profile.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="selftrig_ros_default_writer" is_default_profile="true">
     <times>
       <heartbeatPeriod>
         <sec>0</sec>
-        <nanosec>50000000</nanosec>
+        <nanosec>250000000</nanosec>
       </heartbeatPeriod>
     </times>
   </data_writer>

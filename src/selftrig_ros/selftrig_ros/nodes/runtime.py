@@ -124,7 +124,7 @@ FAST_DDS_PROFILES_ENV = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROF
 
 
 def use_fast_dds_profile(environ=os.environ) -> None:
-    """Point Fast DDS at the nodes' profiles file (config/fastdds_profiles.xml: a 50 ms writer
+    """Point Fast DDS at the nodes' profiles file (config/fastdds_profiles.xml: a 250 ms writer
     heartbeat, so that an acknowledgement takes a round trip instead of up to 3 s) unless a
     profiles file is set already or another RMW is chosen. Before the first participant exists."""
     from selftrig_ros.core.paths import fast_dds_profiles_file
