@@ -11,8 +11,8 @@
   teardown. 250 ms: acknowledged within about one period, at the cost of a heartbeat every 250 ms
   only while a writer has unacknowledged samples. 50 ms was tried first and lost a whole stream
   of a recorder frozen for 1.5 s (from the freeze on: 3 of 20 runs of
-  tests/test_faults_recorder.py's stall test; 0 of 20 with 250 ms): every writer then sent a
-  heartbeat every 50 ms into the frozen reader's shared-memory port. If you bring your own
+  tests/test_faults_recorder.py's stall test; 0 of 20 with 250 ms), probably because every
+  writer then sent a heartbeat every 50 ms into the frozen reader's shared-memory port. If you bring your own
   profiles file, copy this element into its default data_writer profile.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
