@@ -347,7 +347,7 @@ def hosted_namespaces(args: list[str] | None) -> tuple[str, ...] | None:
     if NAMESPACES_OPTION not in plain:
         return None
     namespaces = tuple(plain[plain.index(NAMESPACES_OPTION) + 1:])
-    bad = [ns for ns in namespaces if not ns.startswith("/") or ns.startswith("//") or ns.startswith("-")]
+    bad = [ns for ns in namespaces if not ns.startswith("/") or ns.startswith("//")]
     if not namespaces or bad or len(set(namespaces)) != len(namespaces):
         raise ParameterError(f"{NAMESPACES_OPTION} needs distinct absolute namespaces (/robot1 /robot2 ...), "
                              f"got {list(namespaces)}")
