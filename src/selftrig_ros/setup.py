@@ -21,7 +21,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.json") + glob("config/*.xml")),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.json")),
         # Problem presets (core.problem.load_problem; found by core.paths.default_problems_dir).
         (f"share/{PACKAGE}/config/problems", glob("config/problems/*.yaml")),
         # Training presets (selftrig train --training; core.paths.default_training_dir).

@@ -8,7 +8,6 @@ from pathlib import Path
 MODELS_ENV = "SELFTRIG_MODELS_DIR"
 VALUE_NET_FILE = "value_net.pt"
 """File name of the shipped full-state value network in the models directory (card: value_net.json)."""
-FAST_DDS_PROFILES_FILE = "fastdds_profiles.xml"
 PROBLEMS_SUBDIR = ("config", "problems")
 TRAINING_SUBDIR = ("config", "training")
 """Problem presets (<name>.yaml) below the package: src/selftrig_ros/config/problems in the
@@ -46,11 +45,6 @@ def default_problems_dir() -> Path:
 def default_training_dir() -> Path:
     """The training presets (``selftrig train --training NAME``), found like the problem presets."""
     return _config_dir(TRAINING_SUBDIR)
-
-
-def fast_dds_profiles_file() -> Path:
-    """The nodes' Fast DDS profiles (config/fastdds_profiles.xml), found like the problem presets."""
-    return _config_dir(("config",)) / FAST_DDS_PROFILES_FILE
 
 
 def _config_dir(subdir: tuple[str, ...]) -> Path:

@@ -119,28 +119,8 @@ def install_stop_signals(*, interrupt_startup: bool = True) -> None:
     signal.set_wakeup_fd(_watchdog_fds[1], warn_on_full_buffer=False)
 
 
-#: The environment variables in which Fast DDS (2.x, and 3.x) looks for a profiles file.
-FAST_DDS_PROFILES_ENV = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
-
-
-def use_fast_dds_profile(environ=os.environ) -> None:
-    """Point Fast DDS at the nodes' profiles file (config/fastdds_profiles.xml: a 250 ms writer
-    heartbeat, so that an acknowledgement takes a round trip instead of up to 3 s) unless a
-    profiles file is set already or another RMW is chosen. Before the first participant exists."""
-    from selftrig_ros.core.paths import fast_dds_profiles_file
-
-    if any(environ.get(name) for name in FAST_DDS_PROFILES_ENV):
-        return
-    if not environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp").startswith("rmw_fastrtps"):
-        return
-    profiles = fast_dds_profiles_file()
-    if profiles.is_file():
-        environ[FAST_DDS_PROFILES_ENV[0]] = str(profiles)
-
-
 def init_without_signal_handlers(args: list[str] | None, *, interrupt_startup: bool = True) -> None:
     install_stop_signals(interrupt_startup=interrupt_startup)
-    use_fast_dds_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
 
 
