@@ -8,8 +8,10 @@ two cores of the reference machine) that run for the whole campaign.
     .venv/bin/python benchmarks/flake.py --runs 50 --hog 1 tests/test_graph.py tests/test_graph_startup.py
     make flake RUNS=50 HOG=1
 
-Writes ``--out`` (default build/flake.json): per test, passes / failures / skips and the first
-line of each failure; the exit code is 1 when any test failed in any round.
+Writes ``--out`` (default build/flake.json) after every round: the commit, per test passes /
+failures / skips and the first line of each failure, and each round's wall time; a failing
+round's whole pytest output stays beside it (``<out>_round_<k>.log``). The exit code is 1 when
+any test failed in any round.
 """
 
 from __future__ import annotations
@@ -34,10 +36,11 @@ def _busy_loop() -> None:
         pass
 
 
-def _round(tests: list[str], report: Path, extra: list[str]) -> dict[str, tuple[str, str]]:
-    """One pytest process; {test id: (outcome, first line of the failure)}."""
+def _round(tests: list[str], report: Path, log: Path, extra: list[str]) -> dict[str, tuple[str, str]]:
+    """One pytest process, its output in ``log``; {test id: (outcome, first line of the failure)}."""
     command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--junitxml={report}", *extra, *tests]
-    subprocess.run(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False)
+    with log.open("w") as output:
+        subprocess.run(command, cwd=REPO, stdout=output, stderr=subprocess.STDOUT, check=False)
     outcomes: dict[str, tuple[str, str]] = {}
     if not report.exists():
         return {"<pytest did not write a report>": ("failed", "no JUnit XML")}
@@ -73,11 +76,16 @@ def main(argv: list[str] | None = None) -> int:
         hog.start()
     counts: dict[str, dict] = {}
     started = time.monotonic()
+    result: dict = {"tests": args.tests, "pytest_args": args.pytest_args, "commit": _commit(), "runs": args.runs,
+                    "rounds_done": 0, "hog_processes": args.hog, "cpu_count": os.cpu_count(), "round_wall_s": [],
+                    "per_test": counts}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     try:
         for index in range(args.runs):
+            round_started = time.monotonic()
             report = args.out.parent / f"flake_round_{os.getpid()}_{index}.xml"
-            report.parent.mkdir(parents=True, exist_ok=True)
-            outcomes = _round(args.tests, report, shlex.split(args.pytest_args))
+            log = args.out.with_name(f"{args.out.stem}_round_{index + 1}.log")
+            outcomes = _round(args.tests, report, log, shlex.split(args.pytest_args))
             report.unlink(missing_ok=True)
             for test_id, (outcome, detail) in outcomes.items():
                 entry = counts.setdefault(test_id, {"passed": 0, "failed": 0, "skipped": 0, "failures": []})
@@ -85,19 +93,33 @@ def main(argv: list[str] | None = None) -> int:
                 if outcome == "failed":
                     entry["failures"].append(f"round {index + 1}: {detail}")
             failed = sorted(t for t, (o, _d) in outcomes.items() if o == "failed")
-            print(f"round {index + 1}/{args.runs}: {len(outcomes) - len(failed)} ok, failed: {failed or 'none'}",
-                  flush=True)
+            if not failed:
+                log.unlink()  # a failing round keeps its whole pytest output next to --out, to find the race
+            result["rounds_done"] = index + 1
+            result["round_wall_s"].append(round(time.monotonic() - round_started, 1))
+            _write(args.out, result, started)  # after every round: an interrupted campaign keeps what it measured
+            print(f"round {index + 1}/{args.runs}: {len(outcomes) - len(failed)} ok, failed: {failed or 'none'}"
+                  + ("" if not failed else f" (output: {log})"), flush=True)
     finally:
         for hog in hogs:
             hog.terminate()
-    result = {"tests": args.tests, "runs": args.runs, "hog_processes": args.hog, "cpu_count": os.cpu_count(),
-              "wall_s": time.monotonic() - started, "per_test": counts,
-              "all_green": all(entry["failed"] == 0 for entry in counts.values())}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    _write(args.out, result, started)
     for test_id, entry in sorted(counts.items()):
         print(f"{entry['passed']:3d} passed {entry['failed']:3d} failed {entry['skipped']:3d} skipped  {test_id}")
     return 0 if result["all_green"] else 1
+
+
+def _commit() -> str:
+    """The checkout's commit, with "+dirty" when tracked files differ from it (what the counts are of)."""
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True)
+    dirty = subprocess.run(["git", "diff", "--quiet", "HEAD"], cwd=REPO, capture_output=True).returncode != 0
+    return (head.stdout.strip() or "unknown") + ("+dirty" if dirty else "")
+
+
+def _write(path: Path, result: dict, started: float) -> None:
+    result["wall_s"] = round(time.monotonic() - started, 1)
+    result["all_green"] = all(entry["failed"] == 0 for entry in result["per_test"].values())
+    path.write_text(json.dumps(result, indent=2) + "\n")
 
 
 if __name__ == "__main__":

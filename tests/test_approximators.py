@@ -561,3 +561,30 @@ def test_reference_slopes_follow_a_bowl_that_moves_with_the_reference():
     after = np.sqrt(np.mean((sloped.predict(features) - curved) ** 2))
     assert after < 0.5 * before, (before, after)
     assert float(sloped.state_dict()["quadratic.cholesky_slope"].abs().max()) > 1e-3
+
+
+def test_tanh_layer_matches_numpy_tanh_to_a_few_ulp_and_saturates_without_warnings():
+    from selftrig_ros.core.dp.approximators.base import tanh_layer
+
+    rng = np.random.default_rng(4)
+    z = rng.normal(size=(300, 5))
+    weight_t = rng.normal(scale=60.0, size=(5, 40))  # pre-activations up to several hundred: exp overflows
+    bias = rng.normal(size=40)
+    output_weight = rng.normal(size=40)
+    expected = np.tanh(z @ weight_t + bias) @ output_weight
+    with np.errstate(all="raise"):
+        got = tanh_layer(z, weight_t, bias, output_weight)
+    assert np.abs(z @ weight_t + bias).max() > 354.0  # the overflow branch is exercised
+    np.testing.assert_allclose(got, expected, rtol=0.0, atol=16 * np.finfo(float).eps * np.abs(output_weight).sum())
+
+
+def test_mlp_predict_equals_the_torch_forward_of_its_parameters():
+    net = make("mlp", seed=3)
+    train(net, np.random.default_rng(1), 3)
+    probe = uniform_features(np.random.default_rng(2), 500)
+    state = net.state_dict()
+    z = torch.from_numpy(net._inputs(probe))
+    hidden = torch.tanh(z @ state["hidden.weight"].T + state["hidden.bias"])
+    raw = (hidden @ state["output.weight"].T + state["output.bias"])[:, 0].numpy()
+    expected = net.settings.output_offset + net.settings.output_scale * raw
+    np.testing.assert_allclose(net.predict(probe), expected, rtol=1e-12, atol=1e-12 * net.settings.output_scale)

@@ -20,6 +20,25 @@ _WIDTH = len(FEATURES)
 _PREDICT_CHUNK = 2048  # rows per block: keeps the (rows, hidden) temporaries in cache
 
 
+def tanh_layer(z: np.ndarray, weight_t: np.ndarray, bias: np.ndarray, output_weight: np.ndarray) -> np.ndarray:
+    """tanh(z @ weight_t + bias) @ output_weight: (N, D) rows, (D, H), (H,), (H,) -> (N,) float64.
+
+    Evaluated as sum(output_weight) - (2 / (exp(2 a) + 1)) @ output_weight, because
+    tanh(a) = 1 - 2 / (exp(2 a) + 1) and numpy vectorises float64 ``exp`` on AVX2 but not float64
+    ``tanh``: the hidden layer of a decision (144 x 100) takes half the time. It agrees with
+    ``np.tanh`` to a few ulp of sum|output_weight|. Where exp overflows (a > 354), tanh(a) is 1
+    in float64, which is what 2 / inf = 0 gives; where it underflows, 2 / 1 gives -1.
+    """
+    hidden = z @ weight_t
+    hidden += bias
+    hidden *= 2.0
+    with np.errstate(over="ignore", under="ignore"):
+        np.exp(hidden, out=hidden)
+    hidden += 1.0
+    np.divide(2.0, hidden, out=hidden)
+    return output_weight.sum() - hidden @ output_weight
+
+
 @runtime_checkable
 class ValueApproximator(Protocol):
     """What value iteration, the policies and the checkpoint code need from an approximator."""

@@ -10,7 +10,7 @@ import torch
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError
 from selftrig_ros.core.validation import as_batch, finite_number
-from selftrig_ros.core.dp.approximators.base import _Normaliser, _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _log_cost_inputs, _positive_int, _settings
+from selftrig_ros.core.dp.approximators.base import _Normaliser, _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _log_cost_inputs, _positive_int, _settings, tanh_layer
 
 @_settings
 class MLPSettings:
@@ -96,7 +96,7 @@ class MLPApproximator(_TorchParameters):
         self._b2 = views["output.bias"]
 
     def _raw_numpy(self, z: np.ndarray) -> np.ndarray:
-        return np.tanh(z @ self._w1_t + self._b1) @ self._w2 + self._b2[0]
+        return tanh_layer(z, self._w1_t, self._b1, self._w2) + self._b2[0]
 
     def _inputs(self, features: np.ndarray) -> np.ndarray:
         """Normalised net inputs (N, width) of feature rows (N, 5), or (N, 6) when conditioned."""

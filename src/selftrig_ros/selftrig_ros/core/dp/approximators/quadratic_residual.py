@@ -11,7 +11,7 @@ import torch
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError, ShapeError
 from selftrig_ros.core.validation import as_batch, finite_number
-from selftrig_ros.core.dp.approximators.base import _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _domain_box, _log_cost_inputs, _positive_int, _settings
+from selftrig_ros.core.dp.approximators.base import _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _domain_box, _log_cost_inputs, _positive_int, _settings, tanh_layer
 
 @_settings
 class QuadraticResidualSettings:
@@ -255,7 +255,7 @@ class QuadraticResidualApproximator(_TorchParameters):
             window, z, phi, segment, weights = self._terms(rows)
             block = self._quadratic(phi, self._segment_rows(segment), weights, self._offsets(rows, segment))
             inside = np.flatnonzero(window > 0)  # beyond the window the value is the quadratic exactly
-            raw = np.tanh(z[inside] @ v["residual.hidden.weight"].T + v["residual.hidden.bias"]) @ v["residual.output.weight"][0]
+            raw = tanh_layer(z[inside], v["residual.hidden.weight"].T, v["residual.hidden.bias"], v["residual.output.weight"][0])
             block[inside] += window[inside] * self.settings.residual_scale * (raw + v["residual.output.bias"][0])
             out[start:start + _PREDICT_CHUNK] = block
         return out
