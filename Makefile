@@ -13,7 +13,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export ROS_LOG_DIR ?= $(CURDIR)/build/ros_log
 export MPLBACKEND := Agg
 
-.PHONY: setup lint demo test test-fast bench faults soak flake train clean
+.PHONY: setup lint demo test test-fast bench faults soak flake clean-clones train clean
 
 setup: $(STAMP) $(WS_STAMP)
 
@@ -62,6 +62,10 @@ soak: setup
 # The graph tests RUNS times in a row beside HOG busy-looping processes; per-test counts in build/flake.json.
 flake: setup
 	$(PY) benchmarks/flake.py --runs $${RUNS:-10} --hog $${HOG:-1} $${FLAKE_TESTS:-tests/test_graph.py tests/test_graph_startup.py}
+
+# What CI does on a landing, RUNS times in a row: a fresh clone of HEAD, `bash .ci/run`; build/clean_clones.json.
+clean-clones:
+	python3 benchmarks/clean_clones.py --runs $${RUNS:-10}
 
 train: setup
 	$(VENV)/bin/selftrig train --out models
