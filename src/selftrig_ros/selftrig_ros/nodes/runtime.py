@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import functools
 import gc
 import math
 import os
+import re
 import signal
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 import rclpy
@@ -297,6 +300,55 @@ def shutdown(executor, nodes: list) -> bool:
     return True
 
 
+#: Where Fast DDS keeps its shared-memory files (Linux), and how long ago a dead participant's
+#: segment must have been created before a starting node removes it [s].
+SHM_DIRECTORY = Path("/dev/shm")
+ORPHANED_SEGMENT_MIN_AGE = 60.0
+#: A participant's segment is ``fastrtps_<16 characters>``; its owner holds a lock on the
+#: ``_el`` (or ``_sl``) file beside it for as long as it lives (what ``fastdds shm clean`` tests).
+_SEGMENT_LOCK = re.compile(r"^fastrtps_[0-9a-z]{16}_(el|sl)$")
+
+
+def remove_orphaned_segments(directory: Path = SHM_DIRECTORY, *, min_age: float = ORPHANED_SEGMENT_MIN_AGE,
+                             now: float | None = None) -> int:
+    """Remove the shared-memory segments of Fast DDS participants that ended without the DDS
+    teardown; returns how many segments were removed.
+
+    :func:`exit_without_teardown` leaves its participant's segment (512 KiB, and its lock file)
+    in ``directory``, and Fast DDS does not remove it later: 3876 of them, 2.1 GB, had piled up
+    in /dev/shm on the development machine. This does for segments what ``fastdds shm clean``
+    does: a segment whose lock file nobody holds has no owner. Only segments created more than
+    ``min_age`` seconds ago (by the lock file's mtime) are touched, so that one being created
+    right now is safe, and segment names are random, never reused. Ports are left alone: their
+    names are reused by new participants. Errors (another node removing the same file, no such
+    directory) only skip the file.
+    """
+    import fcntl
+
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return 0
+    now = time.time() if now is None else now
+    removed = 0
+    for name in names:
+        if not _SEGMENT_LOCK.match(name):
+            continue
+        lock = directory / name
+        try:
+            if now - lock.stat().st_mtime < min_age:
+                continue
+            with open(lock, "ab") as handle:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)  # raises while the owner lives
+        except OSError:
+            continue
+        for path in (directory / name[:-3], lock):
+            with contextlib.suppress(OSError):
+                path.unlink()
+        removed += 1
+    return removed
+
+
 def exit_without_teardown(code: int) -> None:
     """End the process now with ``code`` (after :func:`shutdown` returned False): flush stdio and
     ``os._exit``, so that neither rclpy's finalisers nor DDS run their teardown."""
@@ -355,12 +407,16 @@ def run_node(node_factory: Callable[..., Node], args: list[str] | None = None, *
     executor = None
     code = 0
     try:
+        orphaned = remove_orphaned_segments()
         init_without_signal_handlers(args, interrupt_startup=interrupt_startup)
         namespaces = hosted_namespaces(args) if hostable else None
         if namespaces is None:
             nodes.append(node_factory())
         for namespace in namespaces or ():
             nodes.append(node_factory(namespace=namespace))
+        if orphaned:
+            nodes[0].get_logger().info(f"removed {orphaned} shared-memory segments of DDS participants that ended "
+                                       "without the DDS teardown")
         executor = make_executor(nodes[0].get_parameter("executor").value)
         for node in nodes:
             executor.add_node(node)
