@@ -1,4 +1,5 @@
-"""Smoke test of the benchmark runner: --quick --only bellman,decision,decision_bank writes valid JSON (no timing asserts)."""
+"""Smoke tests of the benchmarks: the runner's --quick --only bellman,decision,decision_bank writes valid JSON (no
+timing asserts); bad arguments end before anything starts."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -59,3 +62,11 @@ def test_merge_keeps_the_other_benchmarks_with_their_own_dates():
     assert both["measured"]["filter"]["date_utc"] == "2026-12-15"
     assert both["measured"]["fleet"]["date_utc"] == "2026-12-21"
     assert "filter measured 2026-12-15" in run_all.results_markdown(both)
+
+
+@pytest.mark.parametrize("arguments, message", [(["--pause", "0"], "got 0.0, 1.0, 8, 1"),
+                                                (["--fast-dds-profile", "/nonexistent.xml"], "is not a file")])
+def test_recorder_pause_rejects_bad_arguments_before_starting_anything(arguments, message):
+    completed = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_recorder_pause.py"), *arguments],
+                               capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 2 and message in completed.stderr, completed.stderr
