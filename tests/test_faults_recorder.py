@@ -189,7 +189,9 @@ def test_recorder_load_and_interruption_campaign(tmp_path):
 def test_a_stalled_recorder_loses_nothing_of_the_graph(tmp_path):
     """The recorder frozen (SIGSTOP) for 1.5 s mid-run at 10x, then resumed: every stream is
     complete in the bag (with a reader queue of 1000 this lost 675 of 6001 /clock samples, the
-    fastest stream, and the command of the last transmission at the end of the run)."""
+    fastest stream, and the command of the last transmission at the end of the run; over shared
+    memory, whole streams from the pause on in about 1 of 15 runs, docs/faults.md), and the
+    schedule is kept."""
     import os
 
     from selftrig_ros.launcher import GRAPH_NODES, Graph, run_overrides
@@ -206,6 +208,9 @@ def test_a_stalled_recorder_loses_nothing_of_the_graph(tmp_path):
         recorder = graph.processes["recorder"].process
         wait_for(lambda: "starting sim time" in graph.processes["plant_sim"].log_tail(), 60.0,
                  step=lambda: time.sleep(0.05), what="the start of the run")
+        # Over UDP only (nodes.dds_profile): no shared-memory segment or port of Fast DDS mapped.
+        maps = Path(f"/proc/{recorder.pid}/maps").read_text()
+        assert "/dev/shm/fastrtps_" not in maps, [line for line in maps.splitlines() if "/dev/shm/" in line]
         time.sleep(1.0)  # 10 s into the 30 s of sim time (a wall-time fault, placed by wall time)
         os.kill(recorder.pid, signal.SIGSTOP)
         time.sleep(1.5)

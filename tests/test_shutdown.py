@@ -307,12 +307,17 @@ def test_graph_stops(tmp_path, state, kind):
     outcomes = stop_graph(tmp_path, state, kind)
     assert len(outcomes) == len(NODES)
     _assert_all_ok(outcomes)
+    left = {o.node for o in outcomes if LEFT_WITHOUT_TEARDOWN in (tmp_path / f"{o.node}.log").read_text()}
     if state == "lockstep":
         # The suspended controller never acknowledges the shutdown announcement every node makes
         # on the readiness topic, which it reads, so every node stopped beside it leaves without
         # the DDS teardown, which could block on it (nodes.runtime.shutdown).
-        left = {o.node for o in outcomes if LEFT_WITHOUT_TEARDOWN in (tmp_path / f"{o.node}.log").read_text()}
         assert left >= set(NODES) - {"trigger_controller"}, left
+    else:
+        # Nobody is suspended: every node tears down. With Fast DDS's 3 s writer heartbeat every
+        # node of every run left without it (acknowledgements came after the 0.6 s wait);
+        # config/fastdds/graph.xml sets 100 ms.
+        assert not left, left
 
 
 @pytest.mark.skipif(not os.environ.get("SELFTRIG_SOAK_CYCLES"), reason="soak loop: set SELFTRIG_SOAK_CYCLES=N")

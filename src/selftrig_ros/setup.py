@@ -26,6 +26,8 @@ setup(
         (f"share/{PACKAGE}/config/problems", glob("config/problems/*.yaml")),
         # Training presets (selftrig train --training; core.paths.default_training_dir).
         (f"share/{PACKAGE}/config/training", glob("config/training/*.yaml")),
+        # Fast DDS profiles of the node processes (nodes.dds_profile; core.paths.fast_dds_profiles_dir).
+        (f"share/{PACKAGE}/config/fastdds", glob("config/fastdds/*.xml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
         # models -> ../../models (the repository's models/, shipped with the install).
         (f"share/{PACKAGE}/models", [path for path in glob("models/*.pt") + glob("models/*.json") + glob("models/*.npz")

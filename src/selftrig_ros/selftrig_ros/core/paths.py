@@ -12,6 +12,7 @@ PROBLEMS_SUBDIR = ("config", "problems")
 TRAINING_SUBDIR = ("config", "training")
 """Problem presets (<name>.yaml) below the package: src/selftrig_ros/config/problems in the
 checkout, share/selftrig_ros/config/problems in an install."""
+FAST_DDS_SUBDIR = ("config", "fastdds")
 
 
 def default_models_dir() -> Path:
@@ -45,6 +46,11 @@ def default_problems_dir() -> Path:
 def default_training_dir() -> Path:
     """The training presets (``selftrig train --training NAME``), found like the problem presets."""
     return _config_dir(TRAINING_SUBDIR)
+
+
+def fast_dds_profiles_dir() -> Path:
+    """The nodes' Fast DDS profiles (nodes.dds_profile), found like the problem presets."""
+    return _config_dir(FAST_DDS_SUBDIR)
 
 
 def _config_dir(subdir: tuple[str, ...]) -> Path:

@@ -199,7 +199,7 @@ def run(args: list[str] | None = None, *, parameter_overrides: Sequence[Paramete
     """
     deadline = math.inf if duration_s is None else time.monotonic() + duration_s
     return run_node(lambda: RecorderNode(parameter_overrides=list(parameter_overrides or [])), args,
-                    deadline=deadline, interrupt_startup=False,
+                    deadline=deadline, interrupt_startup=False, recorder=True,
                     finish=lambda node, executor: node.drain(executor, DRAIN_LIMIT))
 
 

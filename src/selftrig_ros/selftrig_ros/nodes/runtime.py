@@ -23,6 +23,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from selftrig_ros.core.errors import SelftrigError
+from selftrig_ros.nodes.dds_profile import apply_fast_dds_environment
 
 
 class RunComplete(Exception):
@@ -122,8 +123,12 @@ def install_stop_signals(*, interrupt_startup: bool = True) -> None:
     signal.set_wakeup_fd(_watchdog_fds[1], warn_on_full_buffer=False)
 
 
-def init_without_signal_handlers(args: list[str] | None, *, interrupt_startup: bool = True) -> None:
+def init_without_signal_handlers(args: list[str] | None, *, interrupt_startup: bool = True,
+                                 recorder: bool = False) -> None:
+    """Stop signals (:func:`install_stop_signals`), the process's Fast DDS profile
+    (nodes.dds_profile: UDP only for the ``recorder``), then rclpy.init."""
     install_stop_signals(interrupt_startup=interrupt_startup)
+    apply_fast_dds_environment(recorder=recorder)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
 
 
@@ -388,7 +393,7 @@ def hosted_namespaces(args: list[str] | None) -> tuple[str, ...] | None:
 
 def run_node(node_factory: Callable[..., Node], args: list[str] | None = None, *, deadline: float = math.inf,
              interrupt_startup: bool = True, finish: Callable[[Any, Any], None] | None = None,
-             hostable: bool = False) -> int:
+             hostable: bool = False, recorder: bool = False) -> int:
     """The ros2/demos (demo_nodes_py, Jazzy) main skeleton; returns the process exit code.
 
     SIGINT and SIGTERM end the spin loop between callbacks (:func:`install_stop_signals`), or
@@ -402,13 +407,15 @@ def run_node(node_factory: Callable[..., Node], args: list[str] | None = None, *
     With ``hostable`` (the robot nodes) the process builds one node per namespace of
     :func:`hosted_namespaces` (``node_factory(namespace=...)``) on one executor, that of the
     first node's ``executor`` parameter; an error of any of them ends the process.
+
+    ``recorder`` chooses the recorder's Fast DDS profile (nodes.dds_profile).
     """
     nodes: list[Node] = []
     executor = None
     code = 0
     try:
         orphaned = remove_orphaned_segments()
-        init_without_signal_handlers(args, interrupt_startup=interrupt_startup)
+        init_without_signal_handlers(args, interrupt_startup=interrupt_startup, recorder=recorder)
         namespaces = hosted_namespaces(args) if hostable else None
         if namespaces is None:
             nodes.append(node_factory())
