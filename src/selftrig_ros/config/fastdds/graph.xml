@@ -9,7 +9,7 @@
   asks for a sample it lost only then. With 3 s, the last samples of a run were acknowledged
   0.7-2.9 s after they were written, later than the 0.6 s a stopping node waits (so every node
   left without the DDS teardown), and a stream a paused recorder had lost samples of was
-  repaired only after the run had ended. docs/faults.md has the measurements.
+  repaired only after the run had ended. README "Stopping" has the measurements.
 
   Bringing your own profiles file: copy the data_writer element into it.
 -->

@@ -4,13 +4,13 @@
   FASTDDS_BUILTIN_TRANSPORTS or another RMW): UDPv4 only, no shared memory.
 
   A recorder can be paused (Ctrl-Z, SIGSTOP, a debugger, a machine swapping) and must not lose
-  anything when it resumes, nor slow the graph down while it is paused. Over shared memory it
-  did both: a writer that finds a paused reader's port full waits for it in the port's health
-  check (up to 1 s, blocking the publish, so the plant's reference measurement reached the
-  controller 2 s late), and a reader paused for 1.5-3 s at 10x lost whole streams from the pause
-  on (the estimates, 7 of 67). Over UDP the kernel drops what the paused recorder's socket cannot
-  hold, and the writers resend it from their history when the recorder asks (the 100 ms writer
-  heartbeat below makes it ask soon). docs/faults.md has the measurements.
+  anything when it resumes, nor slow the graph down while it is paused. Over shared memory a
+  recorder paused for 1.5-3 s at 10x lost whole streams from the pause on (the estimates, 7 of
+  67): a writer that finds a paused reader's port full checks the reader and can replace its
+  port (healthy_check_timeout_ms, 1 s), and the check blocks the writer meanwhile. Over UDP the
+  kernel drops what the paused recorder's socket cannot hold, and the writers resend it from
+  their history when the recorder asks (the 100 ms writer heartbeat below makes it ask soon):
+  40 of 40 runs of a 3 s pause kept every sample. README "Stopping" has the measurements.
 
   This variant is for SUBNET or SYSTEM_DEFAULT discovery (recorder_localhost.xml for LOCALHOST).
 

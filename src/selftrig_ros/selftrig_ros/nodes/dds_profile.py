@@ -2,7 +2,7 @@
 
 Every node's writers heartbeat every 100 ms (config/fastdds/graph.xml), and the recorder takes
 its data over UDP only, never shared memory (config/fastdds/recorder*.xml); each file says why,
-docs/faults.md has the measurements. The choice is a function of the environment alone, made
+README "Stopping" has the measurements. The choice is a function of the environment alone, made
 before the first participant exists (nodes.runtime.init_without_signal_handlers), so ``ros2
 run``, ``ros2 launch`` and the launcher behave the same. A user who configures Fast DDS (a
 profiles file, FASTDDS_BUILTIN_TRANSPORTS) or chooses another RMW is left alone.
