@@ -4,9 +4,11 @@ The recorder of a 30 s `tau_max` run at 10x (lockstep) is stopped with SIGSTOP `
 seconds after sim time starts, for ``--pause`` seconds, then continued; per run the bag is
 checked against the schedule (selftrig_ros.streams.check_streams) and the plant's log for
 lockstep timeouts. ``tests/test_faults_recorder.py`` runs the 1.5 s case once; this repeats it,
-longer, beside ``--hog`` busy-looping processes, optionally with a Fast DDS profiles file for
-every node (``--fast-dds-profile``; the nodes then leave their own profile alone), which is how
-the shared-memory port check of README "Stopping" was measured.
+longer, beside ``--hog`` busy-looping processes. Without options every node takes its shipped
+Fast DDS profile (nodes.dds_profile: the recorder over UDP only, a 100 ms writer heartbeat);
+``--fast-dds-profile FILE`` gives every node FILE instead, and the nodes then leave their own
+alone (``src/selftrig_ros/config/fastdds/graph.xml`` puts the recorder back on shared memory;
+an empty profile is Fast DDS's defaults): the rows of README "Stopping".
 
     .venv/bin/python benchmarks/bench_recorder_pause.py --pause 3 --runs 8 [--hog 1] [--out FILE]
 
@@ -18,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import os
 import shutil
 import signal
@@ -26,15 +27,12 @@ import sys
 import time
 from pathlib import Path
 
+from cpu_hog import cpu_hog
+
 REPO = Path(__file__).resolve().parents[1]
 DOMAIN_ID = 160
 DURATION_S = 30.0
 RATE = 10.0
-
-
-def _busy_loop() -> None:
-    while True:
-        pass
 
 
 def _one_run(index: int, work: Path, pause: float, at: float) -> dict:
@@ -93,22 +91,16 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--fast-dds-profile {str(args.fast_dds_profile)!r} is not a file")
         os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(args.fast_dds_profile.resolve())
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    hogs = [multiprocessing.Process(target=_busy_loop, daemon=True) for _ in range(args.hog)]
-    for hog in hogs:
-        hog.start()
     result: dict = {"pause_s": args.pause, "at_s": args.at, "hog_processes": args.hog, "rate": RATE,
                     "fast_dds_profile": str(args.fast_dds_profile) if args.fast_dds_profile else None, "rows": []}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    try:
+    with cpu_hog(args.hog):
         for index in range(args.runs):
             row = _one_run(index, args.work, args.pause, args.at)
             result["rows"].append(row)
             result["kept"] = sum(r["kept"] for r in result["rows"])
             args.out.write_text(json.dumps(result, indent=2) + "\n")
             print(json.dumps({k: v for k, v in row.items() if k != "streams"}), flush=True)
-    finally:
-        for hog in hogs:
-            hog.terminate()
     print(f"kept every sample and the schedule in {result['kept']} of {len(result['rows'])} runs")
     return 0 if result["kept"] == len(result["rows"]) else 1
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import os
 import shlex
 import subprocess
@@ -27,13 +26,10 @@ import time
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
 
+from cpu_hog import cpu_hog
+
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_TESTS = ("tests/test_graph.py", "tests/test_graph_startup.py")
-
-
-def _busy_loop() -> None:
-    while True:
-        pass
 
 
 def _round(tests: list[str], report: Path, log: Path, extra: list[str]) -> dict[str, tuple[str, str]]:
@@ -71,16 +67,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--runs must be >= 1, got {args.runs}")
     if not 0 <= args.hog <= 64:
         parser.error(f"--hog must lie in [0, 64], got {args.hog}")
-    hogs = [multiprocessing.Process(target=_busy_loop, daemon=True) for _ in range(args.hog)]
-    for hog in hogs:
-        hog.start()
     counts: dict[str, dict] = {}
     started = time.monotonic()
     result: dict = {"tests": args.tests, "pytest_args": args.pytest_args, "commit": _commit(), "runs": args.runs,
                     "rounds_done": 0, "hog_processes": args.hog, "cpu_count": os.cpu_count(), "round_wall_s": [],
                     "per_test": counts}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    try:
+    with cpu_hog(args.hog):
         for index in range(args.runs):
             round_started = time.monotonic()
             report = args.out.parent / f"flake_round_{os.getpid()}_{index}.xml"
@@ -100,9 +93,6 @@ def main(argv: list[str] | None = None) -> int:
             _write(args.out, result, started)  # after every round: an interrupted campaign keeps what it measured
             print(f"round {index + 1}/{args.runs}: {len(outcomes) - len(failed)} ok, failed: {failed or 'none'}"
                   + ("" if not failed else f" (output: {log})"), flush=True)
-    finally:
-        for hog in hogs:
-            hog.terminate()
     _write(args.out, result, started)
     for test_id, entry in sorted(counts.items()):
         print(f"{entry['passed']:3d} passed {entry['failed']:3d} failed {entry['skipped']:3d} skipped  {test_id}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import faulthandler
+import fcntl
 import functools
 import gc
 import math
@@ -328,8 +329,6 @@ def remove_orphaned_segments(directory: Path = SHM_DIRECTORY, *, min_age: float 
     names are reused by new participants. Errors (another node removing the same file, no such
     directory) only skip the file.
     """
-    import fcntl
-
     try:
         names = os.listdir(directory)
     except OSError:
