@@ -26,10 +26,11 @@ def test_every_node_but_the_recorder_takes_the_graph_profile_and_nothing_else(sc
 
 
 def test_the_recorder_under_localhost_is_subnet_over_loopback_udp_with_its_own_profile():
-    for environ in ({"ROS_AUTOMATIC_DISCOVERY_RANGE": "localhost"}, {"ROS_LOCALHOST_ONLY": "1"}):
-        assert _chosen(environ, recorder=True) == {
-            PROFILES_ENV[0]: str(DIRECTORY / RECORDER_LOCALHOST_PROFILE), "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
-            "ROS_LOCALHOST_ONLY": "0", "ROS_STATIC_PEERS": "127.0.0.1"}
+    expected = {PROFILES_ENV[0]: str(DIRECTORY / RECORDER_LOCALHOST_PROFILE), "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
+                "ROS_STATIC_PEERS": "127.0.0.1"}
+    assert _chosen({"ROS_AUTOMATIC_DISCOVERY_RANGE": "localhost"}, recorder=True) == expected
+    # The deprecated variable is unset: rcl would honour its 1 over the range, and warns about any value.
+    assert _chosen({"ROS_LOCALHOST_ONLY": "1"}, recorder=True) == {**expected, "ROS_LOCALHOST_ONLY": None}
 
 
 @pytest.mark.parametrize("environ, profile", [
@@ -56,10 +57,11 @@ def test_a_users_fast_dds_configuration_or_another_rmw_is_left_alone(environ, re
     assert environ == before
 
 
-def test_apply_sets_what_it_chose():
-    environ = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+def test_apply_sets_and_unsets_what_it_chose():
+    environ = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_LOCALHOST_ONLY": "0"}
     changes = apply_fast_dds_environment(recorder=True, environ=environ)
-    assert environ == changes and Path(environ[PROFILES_ENV[0]]).is_file()
+    assert environ == {name: value for name, value in changes.items() if value is not None}
+    assert "ROS_LOCALHOST_ONLY" not in environ and Path(environ[PROFILES_ENV[0]]).is_file()
 
 
 def test_the_discovery_range_is_read_as_rcl_reads_it():

@@ -41,7 +41,7 @@ def discovery_range(environ: Mapping[str, str]) -> str:
 
 
 def fast_dds_environment(environ: Mapping[str, str], *, recorder: bool,
-                         profiles_dir: Path | None = None) -> dict[str, str]:
+                         profiles_dir: Path | None = None) -> dict[str, str | None]:
     """The environment variables a node process sets before creating its participant.
 
     Parameters
@@ -56,9 +56,10 @@ def fast_dds_environment(environ: Mapping[str, str], *, recorder: bool,
     Returns
     -------
     dict
-        Variables to set: empty when the user configured Fast DDS or chose another RMW. For the
-        recorder under LOCALHOST discovery also the range (SUBNET), the static peer 127.0.0.1
-        and ROS_LOCALHOST_ONLY=0, since the RMW would otherwise add shared memory
+        Variables to set (None: to unset): empty when the user configured Fast DDS or chose
+        another RMW. For the recorder under LOCALHOST discovery also the range (SUBNET), the
+        static peer 127.0.0.1, and ROS_LOCALHOST_ONLY unset, since the RMW would otherwise add
+        shared memory
         (recorder_localhost.xml explains); with static peers of the user's under LOCALHOST the
         recorder keeps shared memory (a loopback-only recorder could not reach them).
     """
@@ -75,14 +76,21 @@ def fast_dds_environment(environ: Mapping[str, str], *, recorder: bool,
     if environ.get(STATIC_PEERS_ENV, "").strip():
         # LOCALHOST with static peers on other hosts: a loopback-only recorder could not reach them.
         return {PROFILES_ENV[0]: str(directory / GRAPH_PROFILE)}
-    return {PROFILES_ENV[0]: str(directory / RECORDER_LOCALHOST_PROFILE), RANGE_ENV: "SUBNET",
-            LOCALHOST_ONLY_ENV: "0", STATIC_PEERS_ENV: LOOPBACK}
+    changes: dict[str, str | None] = {PROFILES_ENV[0]: str(directory / RECORDER_LOCALHOST_PROFILE),
+                                      RANGE_ENV: "SUBNET", STATIC_PEERS_ENV: LOOPBACK}
+    if LOCALHOST_ONLY_ENV in environ:
+        changes[LOCALHOST_ONLY_ENV] = None  # unset: rcl honours a 1, and warns about any value
+    return changes
 
 
-def apply_fast_dds_environment(*, recorder: bool, environ=None) -> dict[str, str]:
+def apply_fast_dds_environment(*, recorder: bool, environ=None) -> dict[str, str | None]:
     """Set :func:`fast_dds_environment` in ``environ`` (default ``os.environ``, which Fast DDS
     reads when the first participant is created); returns what was set."""
     target = os.environ if environ is None else environ
     changes = fast_dds_environment(target, recorder=recorder)
-    target.update(changes)
+    for name, value in changes.items():
+        if value is None:
+            target.pop(name, None)
+        else:
+            target[name] = value
     return changes
