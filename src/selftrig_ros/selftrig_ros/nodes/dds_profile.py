@@ -59,9 +59,8 @@ def fast_dds_environment(environ: Mapping[str, str], *, recorder: bool,
         Variables to set (None: to unset): empty when the user configured Fast DDS or chose
         another RMW. For the recorder under LOCALHOST discovery also the range (SUBNET), the
         static peer 127.0.0.1, and ROS_LOCALHOST_ONLY unset, since the RMW would otherwise add
-        shared memory
-        (recorder_localhost.xml explains); with static peers of the user's under LOCALHOST the
-        recorder keeps shared memory (a loopback-only recorder could not reach them).
+        shared memory (recorder_localhost.xml explains); with static peers of the user's under
+        LOCALHOST the recorder keeps shared memory (a loopback-only recorder could not reach them).
     """
     if not environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp").strip().startswith("rmw_fastrtps"):
         return {}
