@@ -643,3 +643,26 @@ def test_params_yaml_matches_the_node_parameters_and_launch_file_compiles():
             default = fields[name].default
             assert type(value) is (list if isinstance(default, tuple) else type(default)), f"{node}.{name}"
     assert "/**/recorder" in sections
+
+
+def test_after_a_stop_only_the_recorder_runs_its_callbacks(monkeypatch):
+    """New work after SIGINT/SIGTERM can block the stop (a publish holds the GIL in DDS), so
+    callbacks do nothing then; the recorder's still run: it drains what is queued into the bag."""
+    import signal
+    from types import SimpleNamespace
+
+    from selftrig_ros.nodes import runtime
+    from selftrig_ros.nodes.parameters import ConfiguredNode
+    from selftrig_ros.nodes.recorder import RecorderNode
+
+    calls: list[str] = []
+    node = SimpleNamespace(callback_error=None, drains_after_stop=ConfiguredNode.drains_after_stop)
+    recorder = SimpleNamespace(callback_error=None, drains_after_stop=RecorderNode.drains_after_stop)
+    work, drain = runtime.relay_errors(node, lambda: calls.append("work")), runtime.relay_errors(
+        recorder, lambda: calls.append("drain"))
+    monkeypatch.setattr(runtime, "_stop_signal", None)
+    work(), drain()
+    assert calls == ["work", "drain"]
+    monkeypatch.setattr(runtime, "_stop_signal", signal.SIGTERM)
+    work(), drain()
+    assert calls == ["work", "drain", "drain"]

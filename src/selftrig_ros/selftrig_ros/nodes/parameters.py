@@ -116,6 +116,10 @@ class ConfiguredNode(Node):
         configuration is inconsistent.
     """
 
+    #: Whether the node's callbacks still run after SIGINT/SIGTERM (nodes.runtime.relay_errors):
+    #: only a node that drains what is queued (the recorder) sets it.
+    drains_after_stop = False
+
     def __init__(self, node_name: str, params: type, *, owns_sim_time: bool = False, **node_kwargs) -> None:
         super().__init__(node_name, **node_kwargs)
         use_sim_time = self.get_parameter("use_sim_time").value

@@ -126,6 +126,8 @@ class RecorderNode(ConfiguredNode):
         When ``bag_path`` exists already.
     """
 
+    drains_after_stop = True  # after a stop it writes what is still queued (drain)
+
     def __init__(self, **node_kwargs) -> None:
         super().__init__(NODE_NAME, RecorderParams, **node_kwargs)
         self._writer: BagWriter | None = None

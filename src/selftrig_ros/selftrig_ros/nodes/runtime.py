@@ -166,10 +166,19 @@ def relay_errors(node, callback: Callable) -> Callable:
     The executor then never sees it; :func:`spin_once` raises it after the spin in which it
     happened, so :class:`RunComplete`, a start-up timeout or a bug ends the node the same way
     under any executor. Once an error is kept, further callbacks of the node do nothing.
+
+    Once a stop is requested, callbacks do nothing either, unless the node ``drains_after_stop``
+    (the recorder, which writes what is still queued). New work after SIGINT/SIGTERM is at best
+    wasted, and at worst it blocks the stop: rclpy's ``publish`` holds the GIL while it is in DDS,
+    so neither the stop flag nor the stop watchdog can act until it returns. A controller resumed
+    after its peers had left while it was suspended (test_shutdown, the lockstep wait) once spent
+    over 1.5 s in the ``publish`` of a decision nobody would read.
     """
     @functools.wraps(callback)  # keeps the signature rclpy inspects (message info or not)
     def relayed(*args):
         if getattr(node, "callback_error", None) is not None:
+            return None
+        if stop_requested() and not getattr(node, "drains_after_stop", False):
             return None
         try:
             return callback(*args)
