@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from selftrig_ros.core.dp.approximators import ValueApproximator, desired_properties, make_approximator
+from selftrig_ros.core.dp.approximators.base import StateValue
 from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings, FlooredValue
 from selftrig_ros.core.config import ProblemConfig, from_mapping
 from selftrig_ros.core.errors import ConfigError, ModelFileError
@@ -327,6 +328,25 @@ class LowerBoundedValue(_BaselinedValue):
         return LowerBoundedValue(self.inner.clone(), problem=self.predict.problem, tau_max=self.predict.tau_max)
 
 
+class _ExcessAtSamplingCost:
+    """A network conditioned on S answering for one S: (N, 5) features -> (N,) excess, cost units
+    (an object rather than a closure, so that a policy can ask it for its compiled kernel)."""
+
+    def __init__(self, inner: ValueApproximator, sampling_cost: float) -> None:
+        self.inner = inner
+        self.sampling_cost = sampling_cost
+
+    def __call__(self, features: np.ndarray) -> np.ndarray:
+        features = as_batch(features, 5, "features")
+        return self.inner.predict(np.column_stack([features, np.full(features.shape[0], self.sampling_cost)]))
+
+    def at_reference(self, w_hat: np.ndarray) -> StateValue | None:
+        """The excess at one reference as a compiled function of states (R, 3) (the inner
+        approximator's ``at_reference`` at this S), or None when the inner one has no kernel."""
+        at_reference = getattr(self.inner, "at_reference", None)
+        return None if at_reference is None else at_reference(w_hat, self.sampling_cost)
+
+
 class SamplingCostConditionedValue(_BaselinedValue):
     """V(x, w_hat; S) = S V_lb1(w_hat) + inner(x, w_hat, S): one network for a range of sampling costs.
 
@@ -349,12 +369,7 @@ class SamplingCostConditionedValue(_BaselinedValue):
         self.inner = inner
         self.kind = inner.kind
         self.problem = problem
-        sampling_cost = problem.cost.sampling_cost
-
-        def excess(features: np.ndarray) -> np.ndarray:
-            features = as_batch(features, 5, "features")
-            return inner.predict(np.column_stack([features, np.full(features.shape[0], sampling_cost)]))
-
+        excess = _ExcessAtSamplingCost(inner, problem.cost.sampling_cost)
         self.predict = FlooredValue(excess, problem=problem, tau_max=tau_max)
         self._unit = FlooredValue(excess, problem=_with_sampling_cost(problem, 1.0), tau_max=tau_max)
 

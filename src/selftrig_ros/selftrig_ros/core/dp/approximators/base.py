@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Mapping, Protocol, dataclass_transform, runtime_checkable
+from typing import Any, Callable, Mapping, Protocol, dataclass_transform, runtime_checkable
 
 import numpy as np
 import torch
@@ -18,6 +18,10 @@ FEATURES = ("x1", "x2", "x3", "v_r", "w_r")
 
 _WIDTH = len(FEATURES)
 _PREDICT_CHUNK = 2048  # rows per block: keeps the (rows, hidden) temporaries in cache
+
+StateValue = Callable[[np.ndarray], np.ndarray]
+"""A value at one fixed reference (and sampling cost) as a function of states (R, 3) -> (R,): what
+``at_reference`` of the approximators with a compiled kernel returns (core.dp.compiled_q)."""
 
 
 def tanh_layer(z: np.ndarray, weight_t: np.ndarray, bias: np.ndarray, output_weight: np.ndarray) -> np.ndarray:

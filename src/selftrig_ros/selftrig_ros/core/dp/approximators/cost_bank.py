@@ -10,7 +10,7 @@ import torch
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.validation import as_batch, finite_number
-from selftrig_ros.core.dp.approximators.base import (_WIDTH, ValueApproximator, _config_dict, _settings,
+from selftrig_ros.core.dp.approximators.base import (_WIDTH, ValueApproximator, StateValue, _config_dict, _settings,
                                                   _step_scale)
 
 
@@ -101,6 +101,37 @@ class CostBankApproximator:
             if used.size:
                 out[used] += weights[used, index] * member.predict(rows[used, :_WIDTH])
         return out
+
+    def at_reference(self, w_hat: np.ndarray, sampling_cost: float | None = None) -> StateValue | None:
+        """:meth:`predict` at one reference and S, compiled: the blend of the members of nonzero
+        weight, each restricted by its own ``at_reference``.
+
+        Parameters
+        ----------
+        w_hat : (2,) reference (v_r [m/s], w_r [rad/s]); sampling_cost : S (> 0, clipped to the knots).
+
+        Returns
+        -------
+        A function of states (R, 3) -> excess values (R,), cost units, equal to ``predict`` on
+        the rows (states, w_hat, S) up to rounding; None when a member it needs has no compiled kernel.
+        """
+        if sampling_cost is None or not sampling_cost > 0:
+            raise ConfigError(f"a cost bank answers for a sampling cost > 0, got {sampling_cost!r}")
+        shares = self.weights(np.array([sampling_cost]))[0]
+        parts = []
+        for index in np.flatnonzero(shares > 0):
+            at_reference = getattr(self.members[index], "at_reference", None)
+            if at_reference is None:
+                return None
+            parts.append((float(shares[index]), at_reference(w_hat)))
+
+        def blend(states: np.ndarray) -> np.ndarray:
+            out = np.zeros(states.shape[0])
+            for share, part in parts:
+                out += share * part(states)
+            return out
+
+        return blend
 
     def fit_step(self, features: np.ndarray, targets: np.ndarray) -> float:
         raise ConfigError("a cost_bank is assembled from networks trained one sampling cost each "

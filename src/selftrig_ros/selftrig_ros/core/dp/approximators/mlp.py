@@ -10,7 +10,7 @@ import torch
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError
 from selftrig_ros.core.validation import as_batch, finite_number
-from selftrig_ros.core.dp.approximators.base import _Normaliser, _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _log_cost_inputs, _positive_int, _settings, tanh_layer
+from selftrig_ros.core.dp.approximators.base import _Normaliser, _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _log_cost_inputs, _positive_int, _settings, StateValue, tanh_layer
 
 @_settings
 class MLPSettings:
@@ -105,6 +105,34 @@ class MLPApproximator(_TorchParameters):
         array = as_batch(features, self.width, "features (x1, x2, x3, v_r, w_r, sampling cost)")
         z_cost = _log_cost_inputs(array[:, _WIDTH], self.settings.sampling_cost_range)
         return np.column_stack([self._normaliser.normalise(array[:, :_WIDTH]), z_cost])
+
+    def at_reference(self, w_hat: np.ndarray, sampling_cost: float | None = None) -> StateValue:
+        """:meth:`predict` restricted to one reference (and S), compiled: what a decision evaluates.
+
+        Parameters
+        ----------
+        w_hat : (2,) reference (v_r [m/s], w_r [rad/s]) of every row.
+        sampling_cost : S of every row; needed exactly when the net is conditioned on S.
+
+        Returns
+        -------
+        A function of states (R, 3) -> values (R,), cost units, equal to ``predict`` on the rows
+        (states, w_hat[, S]) up to rounding. It holds the parameters as they are now: ask again
+        after a training step.
+        """
+        from selftrig_ros.core.dp.approximators.kernels import mlp_values  # numba: only deciding processes load it
+
+        constants = np.append(np.asarray(w_hat, dtype=np.float64), [] if sampling_cost is None else [sampling_cost])
+        reference = self._inputs(np.concatenate([np.zeros(3), constants])[None, :])[0, 3:]
+        weight = self._w1_t.T
+        bias = self._b1 + weight[:, 3:] @ reference
+        state_weight = np.ascontiguousarray(weight[:, :3])
+        normaliser, settings = self._normaliser, self.settings
+        warp = normaliser._warp if normaliser.position_scale > 0 else 1.0
+        arguments = (normaliser.centre, normaliser.inverse_half, normaliser.position_scale, warp, state_weight, bias,
+                     self._w2.copy(), float(self._w2.sum()), float(self._b2[0]), settings.output_offset,
+                     settings.output_scale)
+        return lambda states: mlp_values(states, *arguments)
 
     def predict(self, features: np.ndarray) -> np.ndarray:
         """Values at ``features`` (N, 5) (or (N, 6) when conditioned on S) -> (N,) float64, cost units."""

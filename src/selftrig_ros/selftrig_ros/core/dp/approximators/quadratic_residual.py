@@ -11,7 +11,7 @@ import torch
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError, ShapeError
 from selftrig_ros.core.validation import as_batch, finite_number
-from selftrig_ros.core.dp.approximators.base import _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _domain_box, _log_cost_inputs, _positive_int, _settings, tanh_layer
+from selftrig_ros.core.dp.approximators.base import _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _domain_box, _log_cost_inputs, _positive_int, _settings, StateValue, tanh_layer
 
 @_settings
 class QuadraticResidualSettings:
@@ -244,6 +244,49 @@ class QuadraticResidualApproximator(_TorchParameters):
                 else:
                     out = out.index_add(0, rows, value)
         return out
+
+    def at_reference(self, w_hat: np.ndarray, sampling_cost: float | None = None) -> StateValue:
+        """:meth:`predict` restricted to one reference (and S), compiled: what a decision evaluates.
+
+        The reference picks the segment, its offset the sloped coefficients and S the knot
+        weights, the same for every row: they are resolved here once, and the kernel evaluates
+        the resulting quadratics (the knots of nonzero weight only) and the residual.
+
+        Parameters
+        ----------
+        w_hat : (2,) reference (v_r [m/s], w_r [rad/s]) of every row.
+        sampling_cost : S of every row; needed exactly when conditioned on S.
+
+        Returns
+        -------
+        A function of states (R, 3) -> values (R,), cost units, equal to ``predict`` on the rows
+        (states, w_hat[, S]) up to rounding. It holds the parameters as they are now: ask again
+        after a training step.
+        """
+        from selftrig_ros.core.dp.approximators.kernels import quadratic_residual_values  # numba: only deciding processes load it
+
+        constants = np.append(np.asarray(w_hat, dtype=np.float64), [] if sampling_cost is None else [sampling_cost])
+        row = self._clipped(np.concatenate([np.zeros(3), constants])[None, :])
+        _window, z, _phi, segment, knot_weights = self._terms(row)
+        index, offset = int(segment[0]), self._offsets(row, segment)[0]
+        active = np.flatnonzero(knot_weights[0] > 0)
+        v = self._views
+        constant = v["quadratic.constant"][index, active]
+        linear = v["quadratic.linear"][index, active]
+        factor = np.tril(v["quadratic.cholesky"][index, active])
+        if self.settings.reference_slopes:  # the coefficients at this reference's offset from its segment point
+            constant = constant + v["quadratic.constant_slope"][index, active] @ offset
+            linear = linear + np.einsum("akw,k->aw", v["quadratic.linear_slope"][index, active], offset)
+            factor = factor + np.tril(np.einsum("akrc,k->arc", v["quadratic.cholesky_slope"][index, active], offset))
+        weight = v["residual.hidden.weight"]
+        output_weight = v["residual.output.weight"][0].copy()
+        rho, rho3 = self.settings.window_radius, self.settings.window_heading
+        box_low, box_high = self._centre - self._half, self._centre + self._half
+        arguments = (box_low[:3], box_high[:3], rho ** 2, rho3 ** 2, rho, self._heading_input, constant, linear,
+                     factor, knot_weights[0, active], np.ascontiguousarray(weight[:, :3]),
+                     v["residual.hidden.bias"] + weight[:, 3:] @ z[0, 3:], output_weight, float(output_weight.sum()),
+                     float(v["residual.output.bias"][0]), self.settings.residual_scale)
+        return lambda states: quadratic_residual_values(states, *arguments)
 
     def predict(self, features: np.ndarray) -> np.ndarray:
         """Values at ``features`` (N, width) -> (N,) float64, cost units."""
