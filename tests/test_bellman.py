@@ -183,13 +183,13 @@ def test_floored_value_shortcut_equals_the_general_projection():
     excess = lambda f: quadratic_value(f) - 90.0
     floored = FlooredValue(excess, problem=problem, tau_max=tau_max)
     operator = BellmanOperator(problem=problem, tau_max=tau_max)
-    assert operator._knows_floor_of(floored)
+    assert operator.knows_floor_of(floored)
     fast = operator(x, w_hat, floored)
     general = operator(x, w_hat, lambda f: floored(f))
     np.testing.assert_allclose(fast.value, general.value, rtol=1e-13)
     np.testing.assert_array_equal(fast.tau_star, general.tau_star)
     other_provider = BellmanOperator(problem=problem, tau_max=lambda w: 0.3 + 0.2 * np.abs(w[:, 1]))
-    assert not other_provider._knows_floor_of(floored)
+    assert not other_provider.knows_floor_of(floored)
 
 
 def test_q_is_the_segment_models_expectation_over_uniform_reference_errors():

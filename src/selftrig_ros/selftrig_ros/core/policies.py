@@ -12,6 +12,7 @@ from typing import Protocol
 import numpy as np
 
 from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings, ValueFunction
+from selftrig_ros.core.dp.compiled_q import CompiledQ
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError
 from selftrig_ros.core.dynamics.model import control_law, flow, interval_outcome
@@ -91,8 +92,15 @@ class AdpPolicy:
 
     One decision is two vectorised evaluations of the Q curve (a coarse grid, then a fine grid
     in the bracket around the coarse minimum): each evaluation batches every tau, e_w node and
-    time node in one call, which keeps the decision well under a millisecond, whereas a
-    golden-section search would pay the per-call overhead once per iteration.
+    time node in one call, whereas a golden-section search would pay the per-call overhead once
+    per iteration.
+
+    When every piece of ``value_fn`` has a compiled kernel (the MLP, quadratic_residual and
+    cost_bank approximators, bare or behind the lower-bound wrappers: core.dp.compiled_q),
+    :meth:`decide` evaluates the curves of its one state on those kernels, well under a
+    millisecond, and equal to :meth:`intervals` on that row up to rounding; the kernels are
+    loaded (or compiled, on an empty numba cache) here, by one decision, so that the first real
+    one is not slow. Any other value function, and :meth:`intervals` always, use numpy.
     """
 
     name = "adp"
@@ -106,12 +114,21 @@ class AdpPolicy:
         self._value_fn = value_fn
         self._coarse = np.linspace(0.0, 1.0, coarse_points)
         self._fine = np.linspace(0.0, 1.0, fine_points + 2)[1:-1]
+        self._compiled = CompiledQ.of(self._operator, value_fn)
+        if self._compiled is not None:
+            domain = problem.domain
+            self.decide(np.zeros(3), np.array([np.mean(domain.v_r_range), np.mean(domain.w_r_range)]))
+
+    @property
+    def compiled(self) -> bool:
+        """Whether :meth:`decide` runs on the compiled kernels."""
+        return self._compiled is not None
 
     def q_curve(self, x: np.ndarray, w: np.ndarray, taus: np.ndarray, value_floor: np.ndarray | None = None) -> np.ndarray:
         return self._operator.q_values(x, w, taus[None, :], self._value_fn, value_floor)[0][0]
 
     def intervals(self, estimates, w_hat) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The decision rule batched over states (what ``decide`` does for one row).
+        """The decision rule batched over states (what ``decide`` does for one row), in numpy.
 
         Parameters
         ----------
@@ -127,22 +144,34 @@ class AdpPolicy:
             raise ConfigError(f"estimates and references differ in length: {x.shape[0]} vs {w.shape[0]}")
         lower, upper = self._operator.bounds(w)
         floor = self._operator.value_lower_bound(w, upper)
+        tau, q = self._minimise(lambda taus: self._operator.q_values(x, w, taus, self._value_fn, floor)[0], lower, upper)
+        return tau, q, upper
+
+    def _minimise(self, q_values, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The rule: the best of a coarse grid on [lower, upper] (N,) and a fine grid in the bracket
+        around its minimum; ``q_values`` maps intervals (N, K) to Q (N, K). Returns tau, Q (N,)."""
         coarse = lower[:, None] + (upper - lower)[:, None] * self._coarse[None, :]
-        q_coarse = self._operator.q_values(x, w, coarse, self._value_fn, floor)[0]
-        rows = np.arange(x.shape[0])
+        q_coarse = q_values(coarse)
+        rows = np.arange(coarse.shape[0])
         best = np.argmin(q_coarse, axis=1)
         left = coarse[rows, np.maximum(best - 1, 0)][:, None]
         right = coarse[rows, np.minimum(best + 1, coarse.shape[1] - 1)][:, None]
         fine = left + (right - left) * self._fine[None, :]
-        q_fine = self._operator.q_values(x, w, fine, self._value_fn, floor)[0]
+        q_fine = q_values(fine)
         taus = np.concatenate([coarse, fine], axis=1)
         qs = np.concatenate([q_coarse, q_fine], axis=1)
         pick = np.argmin(qs, axis=1)
-        return taus[rows, pick], qs[rows, pick], upper
+        return taus[rows, pick], qs[rows, pick]
 
     def decide(self, estimate, w_hat) -> Decision:
         x, w, u = _inputs(self._problem, estimate, w_hat)
-        tau, q, upper = self.intervals(x, w)
+        if self._compiled is None:
+            tau, q, upper = self.intervals(x, w)
+        else:
+            lower, upper = self._operator.bounds(w)
+            floor = self._operator.value_lower_bound(w, upper)
+            curve = self._compiled.curve(x[0], w[0], u, float(floor[0]))
+            tau, q = self._minimise(lambda taus: curve(taus[0])[0][None, :], lower, upper)
         return Decision(tau=float(tau[0]), tau_max=float(upper[0]), u=u, expected_cost=float(q[0]))
 
 

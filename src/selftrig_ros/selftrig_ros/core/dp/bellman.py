@@ -208,14 +208,16 @@ class BellmanOperator:
         successors = successors.reshape(n * k * m, 5)
         clipped = _clip_positions(successors[:, :3], self.problem.domain.x_half_width)
         floor = np.repeat(value_floor, k * m)
-        if self._knows_floor_of(value_fn):
+        if self.knows_floor_of(value_fn):
             v_next = floor + np.maximum(value_fn.excess(successors), 0.0)
         else:
             v_next = np.maximum(value_fn(successors), floor)
         outcome = running + cost.sampling_cost + self.discount(tau)[:, :, None] * v_next.reshape(n, k, m)
         return outcome @ self._e_w_weights, clipped
 
-    def _knows_floor_of(self, value_fn) -> bool:
+    def knows_floor_of(self, value_fn) -> bool:
+        """Whether ``value_fn`` is a FlooredValue of this problem and tau_max provider, so that
+        V_lb + max(excess, 0) is the projection this operator applies (no V_lb lookup per row)."""
         return isinstance(value_fn, FlooredValue) and value_fn.tau_max is self.tau_max and value_fn.problem == self.problem
 
     def __call__(self, x, w_hat, value_fn: ValueFunction) -> BellmanResult:
