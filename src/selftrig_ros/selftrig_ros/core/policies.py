@@ -12,7 +12,7 @@ from typing import Protocol
 import numpy as np
 
 from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings, ValueFunction
-from selftrig_ros.core.dp.compiled_q import CompiledQ
+from selftrig_ros.core.dp.compiled_decision import CompiledDecision
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError
 from selftrig_ros.core.dynamics.model import control_law, flow, interval_outcome
@@ -95,12 +95,12 @@ class AdpPolicy:
     time node in one call, whereas a golden-section search would pay the per-call overhead once
     per iteration.
 
-    When every piece of ``value_fn`` has a compiled kernel (the MLP, quadratic_residual and
-    cost_bank approximators, bare or behind the lower-bound wrappers: core.dp.compiled_q),
-    :meth:`decide` evaluates the curves of its one state on those kernels, well under a
-    millisecond, and equal to :meth:`intervals` on that row up to rounding; the kernels are
-    loaded (or compiled, on an empty numba cache) here, by one decision, so that the first real
-    one is not slow. Any other value function, and :meth:`intervals` always, use numpy.
+    When every piece of ``value_fn`` has a compiled kernel (the mlp, quadratic_residual and
+    cost_bank approximators, bare or behind the lower-bound wrappers), :meth:`decide` makes its
+    one state's decision in one compiled call (core.dp.compiled_decision), equal to
+    :meth:`intervals` on that row up to rounding; the kernels are loaded (or, on an empty numba
+    cache, compiled) here, by one decision, so that the first real one is not slow. Any other
+    value function, and :meth:`intervals` always, use numpy.
     """
 
     name = "adp"
@@ -114,7 +114,7 @@ class AdpPolicy:
         self._value_fn = value_fn
         self._coarse = np.linspace(0.0, 1.0, coarse_points)
         self._fine = np.linspace(0.0, 1.0, fine_points + 2)[1:-1]
-        self._compiled = CompiledQ.of(self._operator, value_fn)
+        self._compiled = CompiledDecision.of(self._operator, value_fn, self._coarse, self._fine)
         if self._compiled is not None:
             domain = problem.domain
             self.decide(np.zeros(3), np.array([np.mean(domain.v_r_range), np.mean(domain.w_r_range)]))
@@ -144,35 +144,29 @@ class AdpPolicy:
             raise ConfigError(f"estimates and references differ in length: {x.shape[0]} vs {w.shape[0]}")
         lower, upper = self._operator.bounds(w)
         floor = self._operator.value_lower_bound(w, upper)
-        tau, q = self._minimise(lambda taus: self._operator.q_values(x, w, taus, self._value_fn, floor)[0], lower, upper)
-        return tau, q, upper
-
-    def _minimise(self, q_values, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The rule: the best of a coarse grid on [lower, upper] (N,) and a fine grid in the bracket
-        around its minimum; ``q_values`` maps intervals (N, K) to Q (N, K). Returns tau, Q (N,)."""
         coarse = lower[:, None] + (upper - lower)[:, None] * self._coarse[None, :]
-        q_coarse = q_values(coarse)
-        rows = np.arange(coarse.shape[0])
+        q_coarse = self._operator.q_values(x, w, coarse, self._value_fn, floor)[0]
+        rows = np.arange(x.shape[0])
         best = np.argmin(q_coarse, axis=1)
         left = coarse[rows, np.maximum(best - 1, 0)][:, None]
         right = coarse[rows, np.minimum(best + 1, coarse.shape[1] - 1)][:, None]
         fine = left + (right - left) * self._fine[None, :]
-        q_fine = q_values(fine)
+        q_fine = self._operator.q_values(x, w, fine, self._value_fn, floor)[0]
         taus = np.concatenate([coarse, fine], axis=1)
         qs = np.concatenate([q_coarse, q_fine], axis=1)
         pick = np.argmin(qs, axis=1)
-        return taus[rows, pick], qs[rows, pick]
+        return taus[rows, pick], qs[rows, pick], upper
 
     def decide(self, estimate, w_hat) -> Decision:
         x, w, u = _inputs(self._problem, estimate, w_hat)
         if self._compiled is None:
             tau, q, upper = self.intervals(x, w)
-        else:
-            lower, upper = self._operator.bounds(w)
-            floor = self._operator.value_lower_bound(w, upper)
-            curve = self._compiled.curve(x[0], w[0], u, float(floor[0]))
-            tau, q = self._minimise(lambda taus: curve(taus[0])[0][None, :], lower, upper)
-        return Decision(tau=float(tau[0]), tau_max=float(upper[0]), u=u, expected_cost=float(q[0]))
+            return Decision(tau=float(tau[0]), tau_max=float(upper[0]), u=u, expected_cost=float(q[0]))
+        lower, upper = self._operator.bounds(w)
+        floor = self._operator.value_lower_bound(w, upper)
+        tau_star, q_star, _clipped = self._compiled.interval(x[0], w[0], u, float(lower[0]), float(upper[0]),
+                                                             float(floor[0]))
+        return Decision(tau=tau_star, tau_max=float(upper[0]), u=u, expected_cost=q_star)
 
 
 class EventPolicy:

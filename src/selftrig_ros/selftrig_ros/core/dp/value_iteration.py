@@ -18,17 +18,19 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 import torch
 
 from selftrig_ros.core.dp.approximators import ValueApproximator, desired_properties, make_approximator
-from selftrig_ros.core.dp.approximators.base import StateValue
 from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings, FlooredValue
 from selftrig_ros.core.config import ProblemConfig, from_mapping
 from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.validation import as_batch
+
+if TYPE_CHECKING:  # the module loads numba; the policies import it when they compile
+    from selftrig_ros.core.dp.approximators.kernels import ReferenceValue
 
 BASELINES = ("sampling_lower_bound", "none")
 STOPPING_RULES = ("value_change", "greedy_intervals")
@@ -340,9 +342,9 @@ class _ExcessAtSamplingCost:
         features = as_batch(features, 5, "features")
         return self.inner.predict(np.column_stack([features, np.full(features.shape[0], self.sampling_cost)]))
 
-    def at_reference(self, w_hat: np.ndarray) -> StateValue | None:
-        """The excess at one reference as a compiled function of states (R, 3) (the inner
-        approximator's ``at_reference`` at this S), or None when the inner one has no kernel."""
+    def at_reference(self, w_hat: np.ndarray) -> ReferenceValue | None:
+        """The excess at one reference packed for the kernels (the inner approximator's
+        ``at_reference`` at this S), or None when the inner one has no kernel."""
         at_reference = getattr(self.inner, "at_reference", None)
         return None if at_reference is None else at_reference(w_hat, self.sampling_cost)
 

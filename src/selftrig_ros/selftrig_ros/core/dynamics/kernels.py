@@ -69,11 +69,20 @@ def interval_outcomes(x, u, w_hat, e_w, taus, time_points, unit_weights, state_w
     clipped = 0
     cos_3, sin_3 = math.cos(x[2]), math.sin(x[2])
     input_cost = u[0] * u[0] * input_weights[0] + u[1] * u[1] * input_weights[1]
-    # R1's arc and the discount depend on (interval, time point) only, not on the e_w node.
+    # R1's arc and the discount depend on (interval, time point) only, R2's turn on the e_w node's
+    # w_r only: a tensor rule has few distinct ones, and each node reads the first of its w_r.
+    turn_of = np.empty(nodes, dtype=np.int64)
+    for m in range(nodes):
+        turn_of[m] = m
+        for first in range(m):
+            if e_w[first, 1] == e_w[m, 1]:
+                turn_of[m] = first
+                break
     times = np.empty(steps + 1)
     cos_h, sin_h = np.empty(steps + 1), np.empty(steps + 1)
     chord = np.empty(steps + 1)
     discount = np.empty(steps)
+    cos_hr, sin_hr = np.empty((nodes, steps + 1)), np.empty((nodes, steps + 1))
     for k in range(intervals):
         for j in range(steps + 1):
             t = taus[k] * time_points[j]
@@ -83,16 +92,19 @@ def interval_outcomes(x, u, w_hat, e_w, taus, time_points, unit_weights, state_w
             chord[j] = u[0] * t * _sin_over(sin_h[j], half_turn)
             if j < steps:
                 discount[j] = math.exp(discount_rate * t)
+            for m in range(nodes):
+                if turn_of[m] == m:
+                    half_turn_ref = 0.5 * (w_hat[1] - e_w[m, 1]) * t
+                    sin_hr[m, j], cos_hr[m, j] = math.sin(half_turn_ref), math.cos(half_turn_ref)
         for m in range(nodes):
             v_r, w_r = w_hat[0] - e_w[m, 0], w_hat[1] - e_w[m, 1]
+            turn = turn_of[m]
             integral = 0.0
             for j in range(steps + 1):
                 t = times[j]
-                half_turn_ref = 0.5 * w_r * t
-                sin_hr, cos_hr = math.sin(half_turn_ref), math.cos(half_turn_ref)
-                chord_ref = v_r * t * _sin_over(sin_hr, half_turn_ref)
-                px = x[0] + chord_ref * (cos_3 * cos_hr - sin_3 * sin_hr) - chord[j] * cos_h[j]
-                py = x[1] + chord_ref * (sin_3 * cos_hr + cos_3 * sin_hr) - chord[j] * sin_h[j]
+                chord_ref = v_r * t * _sin_over(sin_hr[turn, j], 0.5 * w_r * t)
+                px = x[0] + chord_ref * (cos_3 * cos_hr[turn, j] - sin_3 * sin_hr[turn, j]) - chord[j] * cos_h[j]
+                py = x[1] + chord_ref * (sin_3 * cos_hr[turn, j] + cos_3 * sin_hr[turn, j]) - chord[j] * sin_h[j]
                 cos_turn = 1.0 - 2.0 * sin_h[j] * sin_h[j]
                 sin_turn = 2.0 * sin_h[j] * cos_h[j]
                 e1 = cos_turn * px + sin_turn * py

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, Mapping, Protocol, dataclass_transform, runtime_checkable
+from typing import Any, Mapping, Protocol, dataclass_transform, runtime_checkable
 
 import numpy as np
 import torch
@@ -18,10 +18,6 @@ FEATURES = ("x1", "x2", "x3", "v_r", "w_r")
 
 _WIDTH = len(FEATURES)
 _PREDICT_CHUNK = 2048  # rows per block: keeps the (rows, hidden) temporaries in cache
-
-StateValue = Callable[[np.ndarray], np.ndarray]
-"""A value at one fixed reference (and sampling cost) as a function of states (R, 3) -> (R,): what
-``at_reference`` of the approximators with a compiled kernel returns (core.dp.compiled_q)."""
 
 
 def tanh_layer(z: np.ndarray, weight_t: np.ndarray, bias: np.ndarray, output_weight: np.ndarray) -> np.ndarray:
@@ -134,6 +130,11 @@ class _Normaliser:
         # np.clip costs several microseconds on one row; the ufunc pair does not.
         return np.minimum(np.maximum(z, -1.0, out=z), 1.0, out=z)
 
+    def reference_inputs(self, w_hat: np.ndarray) -> np.ndarray:
+        """The last two columns of :meth:`normalise` for one reference (v_r, w_r) (2,) -> (2,) in [-1, 1]."""
+        z = (w_hat - self.centre[3:]) * self.inverse_half[3:]
+        return np.minimum(np.maximum(z, -1.0, out=z), 1.0, out=z)
+
     def denormalise(self, z: np.ndarray) -> np.ndarray:
         """(N, 5) normalised coordinates -> feature rows."""
         features = self.centre + z * self.half
@@ -182,6 +183,14 @@ def _log_cost_inputs(cost: np.ndarray, cost_range: tuple[float, ...]) -> np.ndar
         raise InvalidInputError(f"sampling cost must be > 0, got {cost[row]!r} at row {row}")
     log_low, log_high = (math.log(v) for v in cost_range)
     return np.clip((2.0 * np.log(cost) - log_low - log_high) / (log_high - log_low), -1.0, 1.0)
+
+
+def _check_reference_cost(width: int, sampling_cost: float | None) -> None:
+    """ConfigError unless ``sampling_cost`` is given exactly when the features (width) hold S:
+    the argument check of every ``at_reference``."""
+    if (sampling_cost is not None) != (width > _WIDTH):
+        raise ConfigError(f"a value on {width} features needs {'a' if width > _WIDTH else 'no'} sampling cost, "
+                          f"got {sampling_cost!r}")
 
 
 def _positive_int(name: str, value: Any, minimum: int = 1) -> int:

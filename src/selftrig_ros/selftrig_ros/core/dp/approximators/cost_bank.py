@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -10,8 +10,11 @@ import torch
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.validation import as_batch, finite_number
-from selftrig_ros.core.dp.approximators.base import (_WIDTH, ValueApproximator, StateValue, _config_dict, _settings,
+from selftrig_ros.core.dp.approximators.base import (_WIDTH, ValueApproximator, _config_dict, _settings,
                                                   _step_scale)
+
+if TYPE_CHECKING:  # the module loads numba; at_reference imports it when called
+    from selftrig_ros.core.dp.approximators.kernels import ReferenceValue
 
 
 @_settings
@@ -74,6 +77,7 @@ class CostBankApproximator:
         self.domain = domain
         self.members = list(members)
         self._log_knots = np.log(np.asarray(settings.knots))
+        self._shares: tuple[float | None, np.ndarray] = (None, np.empty(0))  # (S, weights) of the last at_reference
 
     def weights(self, sampling_cost: np.ndarray) -> np.ndarray:
         """Hat weights (N, K) in log S of a cost column (N,), rows summing to 1 (costs clipped to the knots)."""
@@ -102,9 +106,9 @@ class CostBankApproximator:
                 out[used] += weights[used, index] * member.predict(rows[used, :_WIDTH])
         return out
 
-    def at_reference(self, w_hat: np.ndarray, sampling_cost: float | None = None) -> StateValue | None:
-        """:meth:`predict` at one reference and S, compiled: the blend of the members of nonzero
-        weight, each restricted by its own ``at_reference``.
+    def at_reference(self, w_hat: np.ndarray, sampling_cost: float | None = None) -> ReferenceValue | None:
+        """:meth:`predict` at one reference and S, packed for the kernels: the blend of the members
+        of nonzero weight, each restricted by its own ``at_reference``.
 
         Parameters
         ----------
@@ -112,26 +116,24 @@ class CostBankApproximator:
 
         Returns
         -------
-        A function of states (R, 3) -> excess values (R,), cost units, equal to ``predict`` on
-        the rows (states, w_hat, S) up to rounding; None when a member it needs has no compiled kernel.
+        The packed kernel input (core.dp.approximators.kernels.ReferenceValue: states (R, 3) ->
+        excess values (R,), cost units, equal to ``predict`` on the rows (states, w_hat, S) up to
+        rounding), or None when a member it needs has no kernel.
         """
+        from selftrig_ros.core.dp.approximators import kernels  # numba: only deciding processes load it
+
         if sampling_cost is None or not sampling_cost > 0:
             raise ConfigError(f"a cost bank answers for a sampling cost > 0, got {sampling_cost!r}")
-        shares = self.weights(np.array([sampling_cost]))[0]
+        if self._shares[0] != sampling_cost:  # a policy asks at one S, decision after decision
+            self._shares = (sampling_cost, self.weights(np.array([sampling_cost]))[0])
+        shares = self._shares[1]
         parts = []
         for index in np.flatnonzero(shares > 0):
             at_reference = getattr(self.members[index], "at_reference", None)
             if at_reference is None:
                 return None
             parts.append((float(shares[index]), at_reference(w_hat)))
-
-        def blend(states: np.ndarray) -> np.ndarray:
-            out = np.zeros(states.shape[0])
-            for share, part in parts:
-                out += share * part(states)
-            return out
-
-        return blend
+        return kernels.blend(parts)
 
     def fit_step(self, features: np.ndarray, targets: np.ndarray) -> float:
         raise ConfigError("a cost_bank is assembled from networks trained one sampling cost each "

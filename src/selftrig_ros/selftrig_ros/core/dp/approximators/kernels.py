@@ -2,101 +2,210 @@
 
 Within one decision every successor row has the same reference w_hat (and sampling cost S), so
 an approximator restricted to it is a function of the state (x1, x2, x3) alone: its constant
-inputs are folded into the first layer's bias once per decision (``at_reference`` of
-:class:`~.mlp.MLPApproximator` and :class:`~.quadratic_residual.QuadraticResidualApproximator`,
-which pass these kernels views of their current parameters). The numpy ``predict`` stays the
-reference; these kernels follow its formulas row by row and agree to rounding
-(tests/test_decision_kernel.py). No ``fastmath``, for the same reason as core.dynamics.kernels.
+inputs are folded into the first layer's bias once per decision. ``at_reference`` of the
+approximators packs that restriction into a :class:`ReferenceValue` (plain arrays, so that one
+compiled decision can evaluate any blend of members, core.dp.kernels); :func:`reference_values`
+evaluates it. The numpy ``predict`` stays the reference; the kernels follow its formulas row by
+row and agree to rounding (tests/test_decision_kernel.py). No ``fastmath``, for the same reason
+as core.dynamics.kernels.
+
+Layout of a ReferenceValue of P members (member p blended with weight ``share``):
+
+``kinds`` (P, 3) int64: kind (:data:`MLP` or :data:`QUADRATIC_RESIDUAL`), hidden units H_p,
+quadratics A_p (the knots of nonzero weight; 0 for an MLP).
+
+``reals`` (P, 14) float64, by the column names below: SHARE; BOX_LOW / BOX_HIGH (3 each): the
+MLP's normaliser centre and inverse half width of (x1, x2, x3), the quadratic_residual's domain
+box of (x1, x2, x3); OUTPUT_SUM (sum of the output weights, numpy's pairwise sum as
+base.tanh_layer has it), OUTPUT_BIAS; then per kind: MLP: POSITION_SCALE, WARP (the asinh
+position warp; scale 0 = linear), OUTPUT_OFFSET, OUTPUT_SCALE; quadratic_residual:
+RADIUS_SQUARED, HEADING_SQUARED, RADIUS, HEADING_INPUT, RESIDUAL_SCALE.
+
+``hidden`` (P, H, 5): per hidden unit the first-layer weights of x1, x2, x3 (normalised), the
+bias with the constant inputs folded in, the output weight (rows past H_p unused).
+
+``quadratics`` (P, A, 22): per quadratic its knot weight, constant, linear term (4) and lower
+triangular factor (4 x 4, row-major; the upper triangle is not read), reference slopes folded in.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
+MLP, QUADRATIC_RESIDUAL = 0, 1
+SHARE, BOX_LOW, BOX_HIGH, OUTPUT_SUM, OUTPUT_BIAS = 0, 1, 4, 7, 8
+POSITION_SCALE, WARP, OUTPUT_OFFSET, OUTPUT_SCALE = 9, 10, 11, 12
+RADIUS_SQUARED, HEADING_SQUARED, RADIUS, HEADING_INPUT, RESIDUAL_SCALE = 9, 10, 11, 12, 13
+REALS = 14
+HIDDEN_COLUMNS = 5
+QUADRATIC_COLUMNS = 22
+
+
+class ReferenceValue(NamedTuple):
+    """A value function at one reference (and S), packed for the kernels (layout: module docstring)."""
+
+    kinds: np.ndarray
+    reals: np.ndarray
+    hidden: np.ndarray
+    quadratics: np.ndarray
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        """Values at states (R, 3) -> (R,), cost units."""
+        return reference_values(np.ascontiguousarray(states, dtype=np.float64), *self)
+
+
+def blend(parts: list[tuple[float, ReferenceValue]]) -> ReferenceValue:
+    """sum_p share_p part_p as one ReferenceValue (members padded to the largest H and A)."""
+    (share, packed), rest = parts[0], parts[1:]
+    packed = _scaled(*packed, share)
+    for share, part in rest:
+        packed = _joined(*packed, *_scaled(*part, share))
+    return ReferenceValue(*packed)
+
 
 @njit(cache=True)
-def _tanh_layer(z1, z2, z3, weight, bias, output_weight, output_sum):
-    """base.tanh_layer of one row whose inputs past the first three are folded into ``bias``.
+def _scaled(kinds, reals, hidden, quadratics, share):
+    """A copy of a packed value with every member's share multiplied by ``share``."""
+    reals = reals.copy()
+    for p in range(reals.shape[0]):
+        reals[p, SHARE] = share * reals[p, SHARE]
+    return kinds, reals, hidden, quadratics
 
-    weight (H, 3) columns of the three state inputs, bias (H,), output_weight (H,),
-    output_sum = output_weight.sum() (numpy's pairwise sum, as tanh_layer has it).
+
+@njit(cache=True)
+def _joined(kinds, reals, hidden, quadratics, more_kinds, more_reals, more_hidden, more_quadratics):
+    """Two packed values as one: the members of both, padded to the larger H and A."""
+    first, members = kinds.shape[0], kinds.shape[0] + more_kinds.shape[0]
+    units = max(hidden.shape[1], more_hidden.shape[1])
+    count = max(quadratics.shape[1], more_quadratics.shape[1])
+    joined = (np.zeros((members, 3), dtype=np.int64), np.zeros((members, REALS)),
+              np.zeros((members, units, HIDDEN_COLUMNS)), np.zeros((members, count, QUADRATIC_COLUMNS)))
+    joined[0][:first], joined[1][:first] = kinds, reals
+    joined[2][:first, :hidden.shape[1]], joined[3][:first, :quadratics.shape[1]] = hidden, quadratics
+    joined[0][first:], joined[1][first:] = more_kinds, more_reals
+    joined[2][first:, :more_hidden.shape[1]], joined[3][first:, :more_quadratics.shape[1]] = more_hidden, more_quadratics
+    return joined
+
+
+def member(kind: int, reals: np.ndarray, weight: np.ndarray, bias: np.ndarray, output_weight: np.ndarray,
+           output_bias: np.ndarray, constant_inputs: np.ndarray, quadratics: tuple = ()) -> ReferenceValue:
+    """A ReferenceValue of one member of share 1, from views of its parameters.
+
+    Parameters
+    ----------
+    kind : MLP or QUADRATIC_RESIDUAL; reals : (14,) the member's row of ``reals`` but for SHARE,
+        OUTPUT_SUM and OUTPUT_BIAS, filled here (its settings, the same every decision).
+    weight : (H, D) first layer on (x1, x2, x3, constant inputs); bias, output_weight : (H,);
+        output_bias : (1,); constant_inputs : (D - 3,) the normalised reference (and S) inputs.
+    quadratics : () or (knot weights (A,), constants (A,), linear terms (A, 4), factors (A, 4, 4)).
     """
+    parts = quadratics or _NO_QUADRATICS
+    return ReferenceValue(*_member(kind, reals, weight, bias, output_weight, float(output_weight.sum()),
+                                   float(output_bias[0]), constant_inputs, *parts))
+
+
+_NO_QUADRATICS = (np.empty(0), np.empty(0), np.empty((0, 4)), np.empty((0, 4, 4)))
+
+
+@njit(cache=True)
+def _member(kind, reals, weight, bias, output_weight, output_sum, output_bias, constant_inputs, knot_weights,
+            constants, linears, factors):
+    units, count = weight.shape[0], knot_weights.shape[0]
+    kinds = np.empty((1, 3), dtype=np.int64)
+    kinds[0, 0], kinds[0, 1], kinds[0, 2] = kind, units, count
+    row = reals.copy().reshape(1, REALS)
+    row[0, SHARE], row[0, OUTPUT_SUM], row[0, OUTPUT_BIAS] = 1.0, output_sum, output_bias
+    hidden = np.empty((1, units, HIDDEN_COLUMNS))
+    for j in range(units):
+        hidden[0, j, 0], hidden[0, j, 1], hidden[0, j, 2] = weight[j, 0], weight[j, 1], weight[j, 2]
+        folded = bias[j]  # the constant inputs' share of the activation, once per decision
+        for c in range(constant_inputs.shape[0]):
+            folded += weight[j, 3 + c] * constant_inputs[c]
+        hidden[0, j, 3], hidden[0, j, 4] = folded, output_weight[j]
+    quadratics = np.zeros((1, count, QUADRATIC_COLUMNS))
+    for a in range(count):
+        quadratics[0, a, 0], quadratics[0, a, 1] = knot_weights[a], constants[a]
+        for r in range(4):
+            quadratics[0, a, 2 + r] = linears[a, r]
+            for c in range(4):
+                quadratics[0, a, 6 + 4 * r + c] = factors[a, r, c]
+    return kinds, row, hidden, quadratics
+
+
+@njit(cache=True)
+def _tanh_layer(z1, z2, z3, hidden, units, output_sum):
+    """base.tanh_layer of one row whose inputs past the first three are folded into the bias."""
     excess = 0.0
-    for j in range(bias.shape[0]):
-        activation = z1 * weight[j, 0] + z2 * weight[j, 1] + z3 * weight[j, 2] + bias[j]
-        excess += 2.0 / (math.exp(2.0 * activation) + 1.0) * output_weight[j]
+    for j in range(units):
+        activation = z1 * hidden[j, 0] + z2 * hidden[j, 1] + z3 * hidden[j, 2] + hidden[j, 3]
+        excess += 2.0 / (math.exp(2.0 * activation) + 1.0) * hidden[j, 4]
     return output_sum - excess
 
 
 @njit(cache=True)
-def _unit_clip(z: float) -> float:
+def _unit_clip(z):
     return min(max(z, -1.0), 1.0)
 
 
 @njit(cache=True)
-def mlp_values(states, centre, inverse_half, position_scale, warp, weight, bias, output_weight, output_sum,
-               output_bias, output_offset, output_scale):
-    """MLPApproximator.predict at states (R, 3) of one reference -> (R,) cost units.
-
-    centre, inverse_half : (3,) the normaliser's map of (x1, x2, x3); position_scale, warp : the
-    asinh position warp (position_scale 0 = linear); weight (H, 3), bias (H,) with the constant
-    inputs folded in, output_weight (H,), output_sum, output_bias : the net; output_offset,
-    output_scale : V = offset + scale * raw.
-    """
-    values = np.empty(states.shape[0])
-    for i in range(states.shape[0]):
-        if position_scale > 0:
-            z1 = math.asinh(states[i, 0] / position_scale) / warp
-            z2 = math.asinh(states[i, 1] / position_scale) / warp
-        else:
-            z1 = (states[i, 0] - centre[0]) * inverse_half[0]
-            z2 = (states[i, 1] - centre[1]) * inverse_half[1]
-        z3 = (states[i, 2] - centre[2]) * inverse_half[2]
-        raw = _tanh_layer(_unit_clip(z1), _unit_clip(z2), _unit_clip(z3), weight, bias, output_weight,
-                          output_sum) + output_bias
-        values[i] = output_offset + output_scale * raw
-    return values
+def _mlp_value(x1, x2, x3, reals, hidden, units):
+    """MLPApproximator.predict of one state: normalise (with the optional warp), clip, net."""
+    if reals[POSITION_SCALE] > 0:
+        z1 = math.asinh(x1 / reals[POSITION_SCALE]) / reals[WARP]
+        z2 = math.asinh(x2 / reals[POSITION_SCALE]) / reals[WARP]
+    else:
+        z1 = (x1 - reals[BOX_LOW]) * reals[BOX_HIGH]
+        z2 = (x2 - reals[BOX_LOW + 1]) * reals[BOX_HIGH + 1]
+    z3 = (x3 - reals[BOX_LOW + 2]) * reals[BOX_HIGH + 2]
+    raw = _tanh_layer(_unit_clip(z1), _unit_clip(z2), _unit_clip(z3), hidden, units, reals[OUTPUT_SUM]) + reals[OUTPUT_BIAS]
+    return reals[OUTPUT_OFFSET] + reals[OUTPUT_SCALE] * raw
 
 
 @njit(cache=True)
-def quadratic_residual_values(states, low, high, radius_squared, heading_squared, radius, heading_input,
-                              constants, linears, factors, knot_weights, weight, bias, output_weight, output_sum,
-                              output_bias, residual_scale):
-    """QuadraticResidualApproximator.predict at states (R, 3) of one reference -> (R,) cost units.
+def _quadratic_residual_value(x1, x2, x3, reals, hidden, units, quadratics, count):
+    """QuadraticResidualApproximator.predict of one state: clip to the box, quadratics, windowed residual."""
+    x1 = min(max(x1, reals[BOX_LOW]), reals[BOX_HIGH])
+    x2 = min(max(x2, reals[BOX_LOW + 1]), reals[BOX_HIGH + 1])
+    x3 = min(max(x3, reals[BOX_LOW + 2]), reals[BOX_HIGH + 2])
+    cos_3, sin_3 = math.cos(x3), math.sin(x3)
+    phi = (x1, x2, sin_3, 1.0 - cos_3)
+    value = 0.0
+    for a in range(count):
+        linear = 0.0
+        for r in range(4):
+            linear += phi[r] * quadratics[a, 2 + r]
+        square = 0.0
+        for c in range(4):
+            image = 0.0
+            for r in range(c, 4):  # the factor is lower triangular
+                image += phi[r] * quadratics[a, 6 + 4 * r + c]
+            square += image * image
+        value += quadratics[a, 0] * (quadratics[a, 1] + linear + square)
+    distance = (x1 * x1 + x2 * x2) / reals[RADIUS_SQUARED] + 2.0 * (1.0 - cos_3) / reals[HEADING_SQUARED]
+    window = max(1.0 - distance, 0.0) ** 3
+    if window > 0:  # beyond the window the value is the quadratic exactly
+        raw = _tanh_layer(x1 / reals[RADIUS], x2 / reals[RADIUS], sin_3 * reals[HEADING_INPUT], hidden, units,
+                          reals[OUTPUT_SUM])
+        value += window * reals[RESIDUAL_SCALE] * (raw + reals[OUTPUT_BIAS])
+    return value
 
-    low, high : (3,) the domain box of (x1, x2, x3); radius_squared, heading_squared, radius :
-    the window's rho^2, rho3^2, rho; heading_input : the residual's scale of sin x3. The
-    quadratics of the reference's segment at its A knots of nonzero weight, reference slopes
-    folded in: constants (A,), linears (A, 4), factors (A, 4, 4) lower triangular,
-    knot_weights (A,). The residual net: weight (H, 3), bias (H,) with the constant inputs
-    folded in, output_weight (H,), output_sum, output_bias, residual_scale.
-    """
-    values = np.empty(states.shape[0])
-    phi = np.empty(4)
-    for i in range(states.shape[0]):
-        x1 = min(max(states[i, 0], low[0]), high[0])
-        x2 = min(max(states[i, 1], low[1]), high[1])
-        x3 = min(max(states[i, 2], low[2]), high[2])
-        cos_3, sin_3 = math.cos(x3), math.sin(x3)
-        phi[0], phi[1], phi[2], phi[3] = x1, x2, sin_3, 1.0 - cos_3
-        value = 0.0
-        for a in range(constants.shape[0]):
-            linear = 0.0
-            for r in range(4):
-                linear += phi[r] * linears[a, r]
-            square = 0.0
-            for c in range(4):
-                image = 0.0
-                for r in range(c, 4):  # the factor is lower triangular
-                    image += phi[r] * factors[a, r, c]
-                square += image * image
-            value += knot_weights[a] * (constants[a] + linear + square)
-        window = max(1.0 - ((x1 * x1 + x2 * x2) / radius_squared + 2.0 * (1.0 - cos_3) / heading_squared), 0.0) ** 3
-        if window > 0:  # beyond the window the value is the quadratic exactly
-            raw = _tanh_layer(x1 / radius, x2 / radius, sin_3 * heading_input, weight, bias, output_weight, output_sum)
-            value += window * residual_scale * (raw + output_bias)
-        values[i] = value
+
+@njit(cache=True)
+def reference_values(states, kinds, reals, hidden, quadratics):
+    """The packed value (module docstring) at states (R, 3) -> (R,), cost units:
+    sum over members of share * member (from 0, in member order, as CostBankApproximator.predict)."""
+    values = np.zeros(states.shape[0])
+    for p in range(kinds.shape[0]):
+        share = reals[p, SHARE]
+        for i in range(states.shape[0]):
+            if kinds[p, 0] == MLP:
+                value = _mlp_value(states[i, 0], states[i, 1], states[i, 2], reals[p], hidden[p], kinds[p, 1])
+            else:
+                value = _quadratic_residual_value(states[i, 0], states[i, 1], states[i, 2], reals[p], hidden[p],
+                                                  kinds[p, 1], quadratics[p], kinds[p, 2])
+            values[i] += share * value
     return values

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -10,7 +12,10 @@ import torch
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError
 from selftrig_ros.core.validation import as_batch, finite_number
-from selftrig_ros.core.dp.approximators.base import _Normaliser, _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _log_cost_inputs, _positive_int, _settings, StateValue, tanh_layer
+from selftrig_ros.core.dp.approximators.base import _Normaliser, _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _log_cost_inputs, _check_reference_cost, _positive_int, _settings, tanh_layer
+
+if TYPE_CHECKING:  # the module loads numba; at_reference imports it when called
+    from selftrig_ros.core.dp.approximators.kernels import ReferenceValue
 
 @_settings
 class MLPSettings:
@@ -106,7 +111,7 @@ class MLPApproximator(_TorchParameters):
         z_cost = _log_cost_inputs(array[:, _WIDTH], self.settings.sampling_cost_range)
         return np.column_stack([self._normaliser.normalise(array[:, :_WIDTH]), z_cost])
 
-    def at_reference(self, w_hat: np.ndarray, sampling_cost: float | None = None) -> StateValue:
+    def at_reference(self, w_hat: np.ndarray, sampling_cost: float | None = None) -> ReferenceValue:
         """:meth:`predict` restricted to one reference (and S), compiled: what a decision evaluates.
 
         Parameters
@@ -116,23 +121,32 @@ class MLPApproximator(_TorchParameters):
 
         Returns
         -------
-        A function of states (R, 3) -> values (R,), cost units, equal to ``predict`` on the rows
-        (states, w_hat[, S]) up to rounding. It holds the parameters as they are now: ask again
-        after a training step.
+        The packed kernel input (core.dp.approximators.kernels.ReferenceValue; calling it on
+        states (R, 3) gives values (R,), cost units, equal to ``predict`` on the rows
+        (states, w_hat[, S]) up to rounding). Use it at once: it holds the current parameters,
+        copied, and a training step leaves it stale.
         """
-        from selftrig_ros.core.dp.approximators.kernels import mlp_values  # numba: only deciding processes load it
+        from selftrig_ros.core.dp.approximators import kernels  # numba: only deciding processes load it
 
-        constants = np.append(np.asarray(w_hat, dtype=np.float64), [] if sampling_cost is None else [sampling_cost])
-        reference = self._inputs(np.concatenate([np.zeros(3), constants])[None, :])[0, 3:]
-        weight = self._w1_t.T
-        bias = self._b1 + weight[:, 3:] @ reference
-        state_weight = np.ascontiguousarray(weight[:, :3])
+        _check_reference_cost(self.width, sampling_cost)
+        reference = self._normaliser.reference_inputs(w_hat)
+        if sampling_cost is not None:
+            reference = np.append(reference, _log_cost_inputs(np.array([sampling_cost]), self.settings.sampling_cost_range))
+        return kernels.member(kernels.MLP, self._kernel_reals, self._w1_t.T, self._b1, self._w2, self._b2, reference)
+
+    @functools.cached_property
+    def _kernel_reals(self) -> np.ndarray:
+        """What the settings fix of this net's row of ``reals`` in a ReferenceValue (core.dp.approximators.kernels)."""
+        from selftrig_ros.core.dp.approximators import kernels
+
         normaliser, settings = self._normaliser, self.settings
-        warp = normaliser._warp if normaliser.position_scale > 0 else 1.0
-        arguments = (normaliser.centre, normaliser.inverse_half, normaliser.position_scale, warp, state_weight, bias,
-                     self._w2.copy(), float(self._w2.sum()), float(self._b2[0]), settings.output_offset,
-                     settings.output_scale)
-        return lambda states: mlp_values(states, *arguments)
+        reals = np.zeros(kernels.REALS)
+        reals[kernels.BOX_LOW:kernels.BOX_LOW + 3] = normaliser.centre[:3]
+        reals[kernels.BOX_HIGH:kernels.BOX_HIGH + 3] = normaliser.inverse_half[:3]
+        reals[kernels.POSITION_SCALE] = normaliser.position_scale
+        reals[kernels.WARP] = normaliser._warp if normaliser.position_scale > 0 else 1.0
+        reals[kernels.OUTPUT_OFFSET], reals[kernels.OUTPUT_SCALE] = settings.output_offset, settings.output_scale
+        return reals
 
     def predict(self, features: np.ndarray) -> np.ndarray:
         """Values at ``features`` (N, 5) (or (N, 6) when conditioned on S) -> (N,) float64, cost units."""

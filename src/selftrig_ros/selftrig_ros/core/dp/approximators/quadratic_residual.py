@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -11,7 +12,10 @@ import torch
 from selftrig_ros.core.config import Domain
 from selftrig_ros.core.errors import ConfigError, ShapeError
 from selftrig_ros.core.validation import as_batch, finite_number
-from selftrig_ros.core.dp.approximators.base import _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _domain_box, _log_cost_inputs, _positive_int, _settings, StateValue, tanh_layer
+from selftrig_ros.core.dp.approximators.base import _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _domain_box, _log_cost_inputs, _check_reference_cost, _positive_int, _settings, tanh_layer
+
+if TYPE_CHECKING:  # the module loads numba; at_reference imports it when called
+    from selftrig_ros.core.dp.approximators.kernels import ReferenceValue
 
 @_settings
 class QuadraticResidualSettings:
@@ -91,6 +95,8 @@ class QuadraticResidualSettings:
 # --------------------------------------------------------------------------------------------
 
 _QUADRATIC_WIDTH = 4
+_SINGLE_KNOT = np.ones(1)  # the knot weights of a quadratic_residual without S
+_SINGLE_KNOT.flags.writeable = False
 _TRIANGLE = np.triu_indices(_QUADRATIC_WIDTH)
 
 
@@ -129,6 +135,7 @@ class QuadraticResidualApproximator(_TorchParameters):
         self.settings = settings
         self.domain = domain
         self._centre, self._half = _domain_box(domain)
+        self._low, self._high = self._centre - self._half, self._centre + self._half
         self.width = _WIDTH + (1 if settings.sampling_cost_range else 0)
         hidden = settings.hidden
         self._heading_input = 1.0 / math.sin(min(settings.window_heading, 0.5 * math.pi))
@@ -170,7 +177,7 @@ class QuadraticResidualApproximator(_TorchParameters):
         """Rows (N, width) with (x, w_hat) clipped to the domain box; the cost column is checked by _terms."""
         name = "features" if self.width == _WIDTH else "features (x1, x2, x3, v_r, w_r, sampling cost)"
         array = as_batch(features, self.width, name).copy()
-        array[:, :_WIDTH] = np.minimum(np.maximum(array[:, :_WIDTH], self._centre - self._half), self._centre + self._half)
+        array[:, :_WIDTH] = np.minimum(np.maximum(array[:, :_WIDTH], self._low), self._high)
         return array
 
     def _terms(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -182,14 +189,22 @@ class QuadraticResidualApproximator(_TorchParameters):
         z = np.empty_like(x)
         z[:, :2] = x[:, :2] / rho
         z[:, 2] = np.sin(x[:, 2]) * self._heading_input
-        z[:, 3:_WIDTH] = (x[:, 3:_WIDTH] - self._centre[3:]) / self._half[3:]
+        z[:, 3:_WIDTH] = self._reference_inputs(x[:, 3:_WIDTH])
         if self.width == _WIDTH:
             weights = np.ones((x.shape[0], 1))
         else:
             z[:, _WIDTH] = _log_cost_inputs(x[:, _WIDTH], self.settings.sampling_cost_range)
-            spacing = self._knots[1] - self._knots[0]
-            weights = np.maximum(1.0 - np.abs(z[:, _WIDTH, None] - self._knots[None]) / spacing, 0.0)
+            weights = self._knot_weights(z[:, _WIDTH])
         return window, z, quadratic_features(x), self.segment_of(x), weights
+
+    def _reference_inputs(self, references: np.ndarray) -> np.ndarray:
+        """Clipped references (v_r, w_r) (N, 2) normalised onto [-1, 1]: (N, 2)."""
+        return (references - self._centre[3:]) / self._half[3:]
+
+    def _knot_weights(self, z_cost: np.ndarray) -> np.ndarray:
+        """Hat weights (N, knots) of normalised log S inputs (N,), rows summing to 1."""
+        spacing = self._knots[1] - self._knots[0]
+        return np.maximum(1.0 - np.abs(z_cost[:, None] - self._knots[None]) / spacing, 0.0)
 
     def _offsets(self, x: np.ndarray, segment: np.ndarray) -> np.ndarray:
         """Reference offsets d (N, 2) of clipped rows from their quadratic's segment point."""
@@ -197,9 +212,12 @@ class QuadraticResidualApproximator(_TorchParameters):
 
     def segment_of(self, features: np.ndarray) -> np.ndarray:
         """Index (N,) of the quadratic each clipped row uses: its nearest segment (all 0 without segments)."""
-        if self._segments.shape[0] == 0:
-            return np.zeros(features.shape[0], dtype=np.int64)
-        z = (features[:, 3:_WIDTH] - self._centre[3:]) / self._half[3:]
+        return self._nearest_segment(self._reference_inputs(features[:, 3:_WIDTH]))
+
+    def _nearest_segment(self, z: np.ndarray) -> np.ndarray:
+        """Index (N,) of the segment nearest each normalised reference (N, 2) (all 0 with at most one)."""
+        if self._segments.shape[0] <= 1:
+            return np.zeros(z.shape[0], dtype=np.int64)
         return np.argmin(((z[:, None, :] - self._segments[None]) ** 2).sum(axis=2), axis=1)
 
     def quadratic(self, features: np.ndarray) -> np.ndarray:
@@ -245,7 +263,7 @@ class QuadraticResidualApproximator(_TorchParameters):
                     out = out.index_add(0, rows, value)
         return out
 
-    def at_reference(self, w_hat: np.ndarray, sampling_cost: float | None = None) -> StateValue:
+    def at_reference(self, w_hat: np.ndarray, sampling_cost: float | None = None) -> ReferenceValue:
         """:meth:`predict` restricted to one reference (and S), compiled: what a decision evaluates.
 
         The reference picks the segment, its offset the sloped coefficients and S the knot
@@ -259,34 +277,50 @@ class QuadraticResidualApproximator(_TorchParameters):
 
         Returns
         -------
-        A function of states (R, 3) -> values (R,), cost units, equal to ``predict`` on the rows
-        (states, w_hat[, S]) up to rounding. It holds the parameters as they are now: ask again
-        after a training step.
+        The packed kernel input (core.dp.approximators.kernels.ReferenceValue; calling it on
+        states (R, 3) gives values (R,), cost units, equal to ``predict`` on the rows
+        (states, w_hat[, S]) up to rounding). Use it at once: it holds the current parameters,
+        copied, and a training step leaves it stale.
         """
-        from selftrig_ros.core.dp.approximators.kernels import quadratic_residual_values  # numba: only deciding processes load it
+        from selftrig_ros.core.dp.approximators import kernels  # numba: only deciding processes load it
 
-        constants = np.append(np.asarray(w_hat, dtype=np.float64), [] if sampling_cost is None else [sampling_cost])
-        row = self._clipped(np.concatenate([np.zeros(3), constants])[None, :])
-        _window, z, _phi, segment, knot_weights = self._terms(row)
-        index, offset = int(segment[0]), self._offsets(row, segment)[0]
-        active = np.flatnonzero(knot_weights[0] > 0)
+        _check_reference_cost(self.width, sampling_cost)
+        reference = np.minimum(np.maximum(w_hat, self._low[3:]), self._high[3:])
+        inputs = self._reference_inputs(reference[None, :])[0]
+        active: Any = slice(None)  # without S there is one knot, of weight 1
+        knot_weights = _SINGLE_KNOT
+        if sampling_cost is not None:
+            z_cost = _log_cost_inputs(np.array([sampling_cost]), self.settings.sampling_cost_range)
+            inputs = np.append(inputs, z_cost)
+            knot_weights = self._knot_weights(z_cost)[0]
+            active = np.flatnonzero(knot_weights > 0)
+            knot_weights = knot_weights[active]
+        index = int(self._nearest_segment(inputs[None, :2])[0])
         v = self._views
         constant = v["quadratic.constant"][index, active]
         linear = v["quadratic.linear"][index, active]
-        factor = np.tril(v["quadratic.cholesky"][index, active])
+        factor = v["quadratic.cholesky"][index, active]  # the kernel reads the lower triangle: tril is implied
         if self.settings.reference_slopes:  # the coefficients at this reference's offset from its segment point
+            offset = reference - self._origins[index]
             constant = constant + v["quadratic.constant_slope"][index, active] @ offset
-            linear = linear + np.einsum("akw,k->aw", v["quadratic.linear_slope"][index, active], offset)
-            factor = factor + np.tril(np.einsum("akrc,k->arc", v["quadratic.cholesky_slope"][index, active], offset))
-        weight = v["residual.hidden.weight"]
-        output_weight = v["residual.output.weight"][0].copy()
+            linear = linear + offset @ v["quadratic.linear_slope"][index, active]
+            factor = factor + np.einsum("akrc,k->arc", v["quadratic.cholesky_slope"][index, active], offset)
+        return kernels.member(kernels.QUADRATIC_RESIDUAL, self._kernel_reals, v["residual.hidden.weight"],
+                              v["residual.hidden.bias"], v["residual.output.weight"][0], v["residual.output.bias"],
+                              inputs, (knot_weights, constant, linear, factor))
+
+    @functools.cached_property
+    def _kernel_reals(self) -> np.ndarray:
+        """What the settings fix of this approximator's row of ``reals`` in a ReferenceValue
+        (core.dp.approximators.kernels)."""
+        from selftrig_ros.core.dp.approximators import kernels
+
         rho, rho3 = self.settings.window_radius, self.settings.window_heading
-        box_low, box_high = self._centre - self._half, self._centre + self._half
-        arguments = (box_low[:3], box_high[:3], rho ** 2, rho3 ** 2, rho, self._heading_input, constant, linear,
-                     factor, knot_weights[0, active], np.ascontiguousarray(weight[:, :3]),
-                     v["residual.hidden.bias"] + weight[:, 3:] @ z[0, 3:], output_weight, float(output_weight.sum()),
-                     float(v["residual.output.bias"][0]), self.settings.residual_scale)
-        return lambda states: quadratic_residual_values(states, *arguments)
+        reals = np.zeros(kernels.REALS)
+        reals[kernels.BOX_LOW:kernels.BOX_LOW + 3], reals[kernels.BOX_HIGH:kernels.BOX_HIGH + 3] = self._low[:3], self._high[:3]
+        reals[kernels.RADIUS_SQUARED], reals[kernels.HEADING_SQUARED], reals[kernels.RADIUS] = rho ** 2, rho3 ** 2, rho
+        reals[kernels.HEADING_INPUT], reals[kernels.RESIDUAL_SCALE] = self._heading_input, self.settings.residual_scale
+        return reals
 
     def predict(self, features: np.ndarray) -> np.ndarray:
         """Values at ``features`` (N, width) -> (N,) float64, cost units."""
