@@ -90,13 +90,23 @@ def decide_interval(x, u, w_hat, lower, upper, coarse_fractions, fine_fractions,
     -------
     tau [s], Q(tau), successors clipped to C_x over both grids.
     """
-    coarse = lower + (upper - lower) * coarse_fractions
+    coarse = _grid(lower, upper, coarse_fractions)
     q_coarse, clipped_coarse = _q_curve(coarse, x, u, w_hat, model, value, projection)
     best = _first_minimum(q_coarse)
-    left, right = coarse[max(best - 1, 0)], coarse[min(best + 1, coarse.shape[0] - 1)]
-    fine = left + (right - left) * fine_fractions
+    fine = _grid(coarse[max(best - 1, 0)], coarse[min(best + 1, coarse.shape[0] - 1)], fine_fractions)
     q_fine, clipped_fine = _q_curve(fine, x, u, w_hat, model, value, projection)
-    pick = _first_minimum(np.concatenate((q_coarse, q_fine)))
-    tau = coarse[pick] if pick < coarse.shape[0] else fine[pick - coarse.shape[0]]
-    q = q_coarse[pick] if pick < coarse.shape[0] else q_fine[pick - coarse.shape[0]]
-    return tau, q, clipped_coarse + clipped_fine
+    best_fine = _first_minimum(q_fine)
+    # np.argmin over (coarse, fine): a tie goes to the coarse point.
+    if q_fine[best_fine] < q_coarse[best]:
+        return fine[best_fine], q_fine[best_fine], clipped_coarse + clipped_fine
+    return coarse[best], q_coarse[best], clipped_coarse + clipped_fine
+
+
+@njit(cache=True)
+def _grid(low, high, fractions):
+    """low + (high - low) * fractions, as AdpPolicy forms its grids (element loops: numba
+    compiles them several times faster than array expressions)."""
+    grid = np.empty(fractions.shape[0])
+    for k in range(fractions.shape[0]):
+        grid[k] = low + (high - low) * fractions[k]
+    return grid

@@ -60,35 +60,33 @@ class ReferenceValue(NamedTuple):
 
 def blend(parts: list[tuple[float, ReferenceValue]]) -> ReferenceValue:
     """sum_p share_p part_p as one ReferenceValue (members padded to the largest H and A)."""
-    (share, packed), rest = parts[0], parts[1:]
-    packed = _scaled(*packed, share)
-    for share, part in rest:
-        packed = _joined(*packed, *_scaled(*part, share))
-    return ReferenceValue(*packed)
+    members = sum(part.kinds.shape[0] for _, part in parts)
+    packed = ReferenceValue(np.zeros((members, 3), dtype=np.int64), np.zeros((members, REALS)),
+                            np.zeros((members, max(part.hidden.shape[1] for _, part in parts), HIDDEN_COLUMNS)),
+                            np.zeros((members, max(part.quadratics.shape[1] for _, part in parts), QUADRATIC_COLUMNS)))
+    row = 0
+    for share, part in parts:
+        _copy_into(*packed, row, *part, share)
+        row += part.kinds.shape[0]
+    return packed
 
 
 @njit(cache=True)
-def _scaled(kinds, reals, hidden, quadratics, share):
-    """A copy of a packed value with every member's share multiplied by ``share``."""
-    reals = reals.copy()
-    for p in range(reals.shape[0]):
-        reals[p, SHARE] = share * reals[p, SHARE]
-    return kinds, reals, hidden, quadratics
-
-
-@njit(cache=True)
-def _joined(kinds, reals, hidden, quadratics, more_kinds, more_reals, more_hidden, more_quadratics):
-    """Two packed values as one: the members of both, padded to the larger H and A."""
-    first, members = kinds.shape[0], kinds.shape[0] + more_kinds.shape[0]
-    units = max(hidden.shape[1], more_hidden.shape[1])
-    count = max(quadratics.shape[1], more_quadratics.shape[1])
-    joined = (np.zeros((members, 3), dtype=np.int64), np.zeros((members, REALS)),
-              np.zeros((members, units, HIDDEN_COLUMNS)), np.zeros((members, count, QUADRATIC_COLUMNS)))
-    joined[0][:first], joined[1][:first] = kinds, reals
-    joined[2][:first, :hidden.shape[1]], joined[3][:first, :quadratics.shape[1]] = hidden, quadratics
-    joined[0][first:], joined[1][first:] = more_kinds, more_reals
-    joined[2][first:, :more_hidden.shape[1]], joined[3][first:, :more_quadratics.shape[1]] = more_hidden, more_quadratics
-    return joined
+def _copy_into(kinds, reals, hidden, quadratics, row, part_kinds, part_reals, part_hidden, part_quadratics, share):
+    """The members of a packed part into rows row, row + 1, ... of another, their shares times ``share``."""
+    # Element loops: numba compiles them several times faster than slice assignments.
+    for p in range(part_kinds.shape[0]):
+        for c in range(3):
+            kinds[row + p, c] = part_kinds[p, c]
+        for c in range(REALS):
+            reals[row + p, c] = part_reals[p, c]
+        reals[row + p, SHARE] = share * part_reals[p, SHARE]
+        for j in range(part_hidden.shape[1]):
+            for c in range(HIDDEN_COLUMNS):
+                hidden[row + p, j, c] = part_hidden[p, j, c]
+        for a in range(part_quadratics.shape[1]):
+            for c in range(QUADRATIC_COLUMNS):
+                quadratics[row + p, a, c] = part_quadratics[p, a, c]
 
 
 def member(kind: int, reals: np.ndarray, weight: np.ndarray, bias: np.ndarray, output_weight: np.ndarray,

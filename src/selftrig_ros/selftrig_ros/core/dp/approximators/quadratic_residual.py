@@ -95,8 +95,6 @@ class QuadraticResidualSettings:
 # --------------------------------------------------------------------------------------------
 
 _QUADRATIC_WIDTH = 4
-_SINGLE_KNOT = np.ones(1)  # the knot weights of a quadratic_residual without S
-_SINGLE_KNOT.flags.writeable = False
 _TRIANGLE = np.triu_indices(_QUADRATIC_WIDTH)
 
 
@@ -288,7 +286,7 @@ class QuadraticResidualApproximator(_TorchParameters):
         reference = np.minimum(np.maximum(w_hat, self._low[3:]), self._high[3:])
         inputs = self._reference_inputs(reference[None, :])[0]
         active: Any = slice(None)  # without S there is one knot, of weight 1
-        knot_weights = _SINGLE_KNOT
+        knot_weights = np.ones(1)
         if sampling_cost is not None:
             z_cost = _log_cost_inputs(np.array([sampling_cost]), self.settings.sampling_cost_range)
             inputs = np.append(inputs, z_cost)
