@@ -124,9 +124,10 @@ class CostBankApproximator:
 
         if sampling_cost is None or not sampling_cost > 0:
             raise ConfigError(f"a cost bank answers for a sampling cost > 0, got {sampling_cost!r}")
-        if self._shares[0] != sampling_cost:  # a policy asks at one S, decision after decision
-            self._shares = (sampling_cost, self.weights(np.array([sampling_cost]))[0])
-        shares = self._shares[1]
+        cached = self._shares  # one read: another thread may replace it meanwhile
+        if cached[0] != sampling_cost:  # a policy asks at one S, decision after decision
+            cached = self._shares = (sampling_cost, self.weights(np.array([sampling_cost]))[0])
+        shares = cached[1]
         parts = []
         for index in np.flatnonzero(shares > 0):
             at_reference = getattr(self.members[index], "at_reference", None)
