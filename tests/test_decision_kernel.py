@@ -1,6 +1,6 @@
 """The compiled decision path against its numpy reference.
 
-core.dynamics.kernels.interval_outcomes against interval_outcome + the C_x clip of the Bellman
+core.dp.kernels.interval_outcomes against interval_outcome + the C_x clip of the Bellman
 operator; each approximator's ``at_reference`` kernel against its ``predict``; AdpPolicy.decide
 on the kernels against AdpPolicy.intervals (numpy) for both shipped models. Agreement is to
 rounding (1e-12 relative), decisions are the same intervals.
@@ -20,7 +20,7 @@ from selftrig_ros.core.dp.approximators import make_approximator
 from selftrig_ros.core.dp.bellman import BellmanOperator
 from selftrig_ros.core.dp.quadrature import tensor_expectation_rule
 from selftrig_ros.core.dp.value_iteration import LowerBoundedValue, SamplingCostConditionedValue
-from selftrig_ros.core.dynamics import kernels
+from selftrig_ros.core.dp import kernels
 from selftrig_ros.core.dynamics.model import _time_points, control_law, interval_outcome, wrap_angle
 from selftrig_ros.core.models import load_value_network
 from selftrig_ros.core.policies import AdpPolicy

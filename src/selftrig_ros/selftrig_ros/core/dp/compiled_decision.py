@@ -20,7 +20,7 @@ from selftrig_ros.core.dp.bellman import BellmanOperator, FlooredValue, ValueFun
 from selftrig_ros.core.dynamics.model import _time_points
 
 if TYPE_CHECKING:
-    from selftrig_ros.core.dp.approximators.kernels import ReferenceValue
+    from selftrig_ros.core.dp.kernels import ReferenceValue
 
 ValueAt = Callable[[np.ndarray], "tuple[float, ReferenceValue | None]"]
 """w_hat (2,) -> (offset, packed value): the value function at that reference is offset + packed."""

@@ -30,7 +30,7 @@ from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.validation import as_batch
 
 if TYPE_CHECKING:  # the module loads numba; the policies import it when they compile
-    from selftrig_ros.core.dp.approximators.kernels import ReferenceValue
+    from selftrig_ros.core.dp.kernels import ReferenceValue
 
 BASELINES = ("sampling_lower_bound", "none")
 STOPPING_RULES = ("value_change", "greedy_intervals")

@@ -14,7 +14,7 @@ from selftrig_ros.core.dp.approximators.base import (_WIDTH, ValueApproximator, 
                                                   _step_scale)
 
 if TYPE_CHECKING:  # the module loads numba; at_reference imports it when called
-    from selftrig_ros.core.dp.approximators.kernels import ReferenceValue
+    from selftrig_ros.core.dp.kernels import ReferenceValue
 
 
 @_settings
@@ -116,11 +116,11 @@ class CostBankApproximator:
 
         Returns
         -------
-        The packed kernel input (core.dp.approximators.kernels.ReferenceValue: states (R, 3) ->
+        The packed kernel input (core.dp.kernels.ReferenceValue: states (R, 3) ->
         excess values (R,), cost units, equal to ``predict`` on the rows (states, w_hat, S) up to
         rounding), or None when a member it needs has no kernel.
         """
-        from selftrig_ros.core.dp.approximators import kernels  # numba: only deciding processes load it
+        from selftrig_ros.core.dp import kernels  # numba: only deciding processes load it
 
         if sampling_cost is None or not sampling_cost > 0:
             raise ConfigError(f"a cost bank answers for a sampling cost > 0, got {sampling_cost!r}")

@@ -15,7 +15,7 @@ from selftrig_ros.core.validation import as_batch, finite_number
 from selftrig_ros.core.dp.approximators.base import _PREDICT_CHUNK, _TorchParameters, _WIDTH, _as_targets, _config_dict, _cost_range, _domain_box, _log_cost_inputs, _check_reference_cost, _positive_int, _settings, tanh_layer
 
 if TYPE_CHECKING:  # the module loads numba; at_reference imports it when called
-    from selftrig_ros.core.dp.approximators.kernels import ReferenceValue
+    from selftrig_ros.core.dp.kernels import ReferenceValue
 
 @_settings
 class QuadraticResidualSettings:
@@ -275,12 +275,12 @@ class QuadraticResidualApproximator(_TorchParameters):
 
         Returns
         -------
-        The packed kernel input (core.dp.approximators.kernels.ReferenceValue; calling it on
+        The packed kernel input (core.dp.kernels.ReferenceValue; calling it on
         states (R, 3) gives values (R,), cost units, equal to ``predict`` on the rows
         (states, w_hat[, S]) up to rounding). Use it at once: it holds the current parameters,
         copied, and a training step leaves it stale.
         """
-        from selftrig_ros.core.dp.approximators import kernels  # numba: only deciding processes load it
+        from selftrig_ros.core.dp import kernels  # numba: only deciding processes load it
 
         _check_reference_cost(self.width, sampling_cost)
         reference = np.minimum(np.maximum(w_hat, self._low[3:]), self._high[3:])
@@ -310,8 +310,8 @@ class QuadraticResidualApproximator(_TorchParameters):
     @functools.cached_property
     def _kernel_reals(self) -> np.ndarray:
         """What the settings fix of this approximator's row of ``reals`` in a ReferenceValue
-        (core.dp.approximators.kernels)."""
-        from selftrig_ros.core.dp.approximators import kernels
+        (core.dp.kernels)."""
+        from selftrig_ros.core.dp import kernels
 
         rho, rho3 = self.settings.window_radius, self.settings.window_heading
         reals = np.zeros(kernels.REALS)
