@@ -15,7 +15,10 @@ export MPLBACKEND := Agg
 
 .PHONY: setup lint demo test test-fast bench faults soak flake clean-clones train clean
 
-setup: $(STAMP) $(WS_STAMP)
+KERNELS_STAMP := $(VENV)/.decision-kernels-compiled
+KERNELS := $(PKG)/selftrig_ros/core/dp/kernels.py
+
+setup: $(STAMP) $(WS_STAMP) $(KERNELS_STAMP)
 
 $(STAMP): requirements.txt $(PKG)/setup.py
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (the pinned wheels need CPython 3.11)"; exit 1; }
@@ -27,6 +30,16 @@ $(STAMP): requirements.txt $(PKG)/setup.py
 $(WS_STAMP): $(STAMP) $(PKG_INPUTS)
 	cd ros2_ws && source ../$(VENV)/bin/activate && colcon --log-base log build --symlink-install > ../build/colcon.log 2>&1 \
 	    || { cat ../build/colcon.log; exit 1; }
+	touch $@
+
+# numba compiles the decision kernels on first use (about 8 s here) into the __pycache__ next to
+# kernels.py, which the nodes share through ros2_ws's symlinks; one decision with each shipped
+# model fills that cache, so no node compiles at start-up. numba invalidates it when kernels.py
+# changes, hence the dependency.
+$(KERNELS_STAMP): $(STAMP) $(KERNELS)
+	$(VENV)/bin/selftrig decide 0 0 0 --ref 1 1 > /dev/null
+	$(VENV)/bin/selftrig decide 0 0 0 --ref 1 1 --config tradeoff --set cost.sampling_cost=0.05 \
+	    --model models/value_net_tradeoff_s.pt > /dev/null
 	touch $@
 
 build/.dir:
