@@ -266,19 +266,9 @@ class QuadraticResidualApproximator(_TorchParameters):
 
         The reference picks the segment, its offset the sloped coefficients and S the knot
         weights, the same for every row: they are resolved here once, and the kernel evaluates
-        the resulting quadratics (the knots of nonzero weight only) and the residual.
-
-        Parameters
-        ----------
-        w_hat : (2,) reference (v_r [m/s], w_r [rad/s]) of every row.
-        sampling_cost : S of every row; needed exactly when conditioned on S.
-
-        Returns
-        -------
-        The packed kernel input (core.dp.kernels.ReferenceValue; calling it on
-        states (R, 3) gives values (R,), cost units, equal to ``predict`` on the rows
-        (states, w_hat[, S]) up to rounding). Use it at once: it holds the current parameters,
-        copied, and a training step leaves it stale.
+        the resulting quadratics (the knots of nonzero weight only) and the residual. Arguments
+        and result as :meth:`MLPApproximator.at_reference
+        <selftrig_ros.core.dp.approximators.mlp.MLPApproximator.at_reference>`.
         """
         from selftrig_ros.core.dp import kernels  # numba: only deciding processes load it
 
