@@ -211,6 +211,14 @@ def test_evaluate_cli_runs_a_constant_reference(tmp_path, capsys):
     assert schedule == {"starts": [0.0], "velocities": [[2.0, 2.0]]}
 
 
+def test_evaluate_cli_transmits_at_reference_changes(tmp_path, capsys):
+    target = tmp_path / "switches.json"
+    assert main(["evaluate", "--episodes", "2", "--policies", "tau_max", "--transmit-at-reference-changes",
+                 "--json", str(target), *CLI_FAST]) == 0
+    assert "a transmission at every switch" in capsys.readouterr().out
+    assert json.loads(target.read_text())["episode_config"]["transmit_at_reference_changes"] is True
+
+
 @pytest.mark.parametrize("arguments, needle", [
     (["--episodes", "0"], "--episodes"),
     (["--episodes", "many"], "'many'"),

@@ -84,7 +84,7 @@ def _nodes(launch_file, **arguments):
 def test_every_argument_is_declared_and_empty_keeps_the_parameter_file(launch_file):
     declared, nodes = _nodes(launch_file)
     assert set(declared) == {"params_file", "namespace", "robots", "policy", "duration", "real_time_factor",
-                             "record", "use_sim_time"}
+                             "record", "use_sim_time", "transmit_at_reference_changes"}
     assert declared["params_file"] == "/share/selftrig_ros/config/selftrig.yaml"
     assert set(nodes) == set(GRAPH_NODES)
     for name, node in nodes.items():
@@ -100,10 +100,10 @@ def test_arguments_become_typed_overrides_as_in_selftrig_graph(launch_file, tmp_
     from selftrig_ros.launcher import run_overrides
 
     _, nodes = _nodes(launch_file, namespace="/robot1", policy="periodic", duration="30", real_time_factor="2",
-                      record=str(tmp_path / "bag"), use_sim_time="true")
+                      record=str(tmp_path / "bag"), use_sim_time="true", transmit_at_reference_changes="true")
     assert set(nodes) == {f"robot1/{n}" for n in GRAPH_NODES + ("recorder",)}
     expected = run_overrides(duration=30.0, real_time_factor=2.0, policy="periodic", record=str(tmp_path / "bag"),
-                             use_sim_time=True)
+                             use_sim_time=True, transmit_at_reference_changes=True)
     for name, node in nodes.items():
         assert node["namespace"] == "/robot1"
         if name != "robot1/plant_sim":

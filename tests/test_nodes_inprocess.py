@@ -558,6 +558,59 @@ def test_controller_answers_an_estimate_with_command_and_schedule(ctx):
         probe.destroy_node()
 
 
+def test_controller_transmits_at_reference_changes_when_asked(ctx):
+    pytest.importorskip("selftrig_ros.core.stability.taumax")
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from selftrig_ros.nodes.trigger_controller import TriggerController
+
+    controller = TriggerController(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
+        Parameter("policy", value="tau_max"), Parameter("problem_set", value="tau_max=constant:0.25"),
+        Parameter("reference_changes", value=[1.83, 8.8])])
+    probe = Node("controller_probe", context=ctx)
+    schedules, taus = [], []
+    probe.create_subscription(Header, "selftrig/next_transmission",
+                              lambda m: schedules.append(stamp_ns(m.stamp)), topic_qos("selftrig/next_transmission"))
+    probe.create_subscription(Vector3Stamped, "selftrig/tau", lambda m: taus.append(m.vector.x), topic_qos("selftrig/tau"))
+    est_pub = probe.create_publisher(PoseWithCovarianceStamped, "selftrig/estimate", 10)
+    ref_pub = probe.create_publisher(TwistStamped, "selftrig/reference_measurement", 10)
+    clock = probe.create_publisher(ClockMsg, "/clock", 10)
+    coordinator = Readiness(probe, coordinator=True)
+    executor = _executor(ctx, controller, probe)
+
+    def transmission(t: int) -> None:
+        clock.publish(ClockMsg(clock=to_stamp(t)))
+        wait_for(lambda: controller.get_clock().now().nanoseconds == t, 10.0, step=_spin(executor), what="clock")
+        estimate = PoseWithCovarianceStamped()
+        estimate.header.stamp, estimate.header.frame_id = to_stamp(t), ROBOT_FRAME
+        estimate.pose.pose.orientation.w = 1.0
+        count = len(schedules)
+        est_pub.publish(estimate)
+        ref_pub.publish(_twist(t, REFERENCE_FRAME, 1.0, 1.0))
+        wait_for(lambda: len(schedules) == count + 1, 10.0, step=_spin(executor), what=f"the decision at {t} ns")
+
+    try:
+        _say_go(executor, coordinator, "trigger_controller")
+        wait_for(lambda: schedules == [0], 10.0, step=_spin(executor), what="the initial schedule")
+        transmission(1_700_000_000)  # off: tau_max, across the change at 1.83 s
+        assert schedules[-1] == 1_950_000_000
+        result = controller.set_parameters([Parameter("transmit_at_reference_changes", value=True)])[0]
+        assert result.successful, result.reason
+        transmission(1_710_000_000)  # on: cut at 1.83 s, and selftrig/tau says so
+        assert schedules[-1] == 1_830_000_000 and taus[-1] == pytest.approx(0.12)
+        transmission(1_825_000_000)  # closer than tau_min: the earliest transmission after it
+        assert schedules[-1] == 1_835_000_000
+        transmission(2_000_000_000)  # no change within tau_max: unchanged
+        assert schedules[-1] == 2_250_000_000
+        assert controller.diagnostics.counters["intervals_cut_at_reference_change"] == 2
+        result = controller.set_parameters([Parameter("reference_changes", value=[8.8, 1.83])])[0]
+        assert not result.successful and "increasing" in result.reason
+    finally:
+        executor.shutdown()
+        controller.destroy_node()
+        probe.destroy_node()
+
+
 def _conditioned_network(directory, problem):
     """A tiny value network conditioned on S in [1e-3, 1e3] for ``problem`` (seconds to train)."""
     from selftrig_ros.core.artifacts import save_checkpoint

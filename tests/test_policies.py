@@ -5,7 +5,7 @@ import pytest
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError, InvalidInputError
-from selftrig_ros.core.policies import POLICY_NAMES, AdpPolicy, EventPolicy, make_policy
+from selftrig_ros.core.policies import POLICY_NAMES, AdpPolicy, EventPolicy, make_policy, until_reference_change
 
 PROBLEM = ProblemConfig()
 
@@ -67,3 +67,27 @@ def test_non_finite_estimates_are_rejected():
     policy = make_policy("tau_max", problem=PROBLEM, tau_max=tau_max)
     with pytest.raises(InvalidInputError, match="nan"):
         policy.decide(np.array([np.nan, 0.0, 0.0]), np.ones(2))
+
+
+@pytest.mark.parametrize("t, tau, expected", [
+    (0.0, 0.5, 0.5),  # no change within the interval
+    (1.5, 0.33, 1.83 - 1.5),  # cut at the change
+    (1.5, 0.33 + 1e-12, 1.83 - 1.5),
+    (1.825, 0.3, 0.01),  # closer than tau_min: the earliest transmission after it
+    (1.83, 0.5, 0.5),  # at the change itself: the next one is 8.8 s
+    (8.5, 0.3, 0.3),  # ends exactly at it: nothing to cut
+    (9.0, 0.4, 0.4),  # after the last change
+])
+def test_until_reference_change(t, tau, expected):
+    interval = until_reference_change(t, tau, (1.83, 8.8), 0.01)
+    assert interval == pytest.approx(expected, abs=1e-15)
+    for change in (1.83, 8.8):
+        if t < change < t + tau:
+            assert t + interval >= change  # the next transmission sees the new reference
+
+
+def test_until_reference_change_rounds_up_onto_the_change():
+    # For 18 of these t, t + (0.3 - t) rounds to just below 0.3: the old reference would be measured.
+    for t in np.linspace(0.0, 0.29, 2901):
+        interval = until_reference_change(float(t), 1.0, (0.3,), 1e-4)
+        assert float(t) + interval >= 0.3 and interval - (0.3 - float(t)) <= 1e-15

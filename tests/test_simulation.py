@@ -195,7 +195,27 @@ def test_long_episode_reuses_the_last_segment():
     assert np.abs(late - [2.0, 2.0]).max() <= 0.15 + 1e-12
 
 
+def test_transmit_at_reference_changes_puts_a_transmission_at_each_switch():
+    switches = CONFIG.schedule.starts[1:]
+    plain = run("tau_max", seed=2)
+    # tau_max intervals (0.15-0.35 s here) straddle both switches without the option.
+    assert not any(np.isin(switches, plain.attempt_times))
+    config = dataclasses.replace(CONFIG, transmit_at_reference_changes=True)
+    cut = run("tau_max", seed=2, config=config)
+    for switch in switches:
+        first = cut.attempt_times[cut.attempt_times >= switch].min()
+        assert first == switch or first == np.nextafter(switch, np.inf)
+    # Exactly the two intervals that straddled a switch were shortened, each to end at it.
+    shortened = cut.taus < cut.tau_maxes
+    assert shortened.sum() == len(switches)
+    np.testing.assert_allclose(cut.attempt_times[shortened] + cut.taus[shortened], switches, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(cut.attempt_times[cut.attempt_times < switches[0]],
+                                  plain.attempt_times[plain.attempt_times < switches[0]])
+    assert (cut.taus <= cut.tau_maxes).all()
+
+
 @pytest.mark.parametrize("options, match", [
+    ({"transmit_at_reference_changes": 1}, "transmit_at_reference_changes"),
     ({"horizon": 12.005}, "multiple of sample_period"),
     ({"drop_probability": 1.0}, "drop_probability"),
     ({"initial_error": (0, 0, 0), "initial_error_box": (1, 1, 1)}, "not both"),

@@ -92,6 +92,8 @@
     period: 0.3                    # periodic policy [s] (runtime)
     event_sigma: 0.5               # event policy (runtime)
     event_epsilon: 0.05            # event policy (runtime)
+    transmit_at_reference_changes: false   # also transmit at each reference change (runtime; not the paper's scheme)
+    reference_changes: [1.83, 8.8] # [sim s] = reference_generator's schedule_starts after 0 (runtime)
     max_age: 5.0
     max_future: 1.0                # [sim s] the clock may lag data by lost /clock samples (nodes.gate)
 

@@ -14,6 +14,8 @@ the value of the parameter file, which is the one source of the defaults:
     real_time_factor  sim seconds per wall second
     record            bag directory: also run the recorder (the start waits for it)
     use_sim_time      true | false for every node but plant_sim (which owns sim time)
+    transmit_at_reference_changes
+                      true | false: the controller also transmits at each of its reference_changes
 
 plant_sim ends the run at its `duration`; its exit shuts the launch down. Without ros2 launch,
 `selftrig graph` starts the same executables with the same file and the same overrides
@@ -40,6 +42,8 @@ ARGUMENTS = {
     "real_time_factor": "sim seconds per wall second (empty: the parameter file's)",
     "record": "bag directory (must not exist): also run the recorder (empty: no recording)",
     "use_sim_time": "true | false for every node but plant_sim (empty: the parameter file's, true)",
+    "transmit_at_reference_changes": "true | false: the controller also transmits at each of its reference_changes "
+                                     "(empty: the parameter file's, false)",
 }
 
 
@@ -71,7 +75,9 @@ def _nodes(context):
         real_time_factor=_float("real_time_factor", value["real_time_factor"]) if value["real_time_factor"] else None,
         policy=value["policy"] or None,
         record=os.path.abspath(value["record"]) if value["record"] else None,
-        use_sim_time=_boolean("use_sim_time", value["use_sim_time"]) if value["use_sim_time"] else None)
+        use_sim_time=_boolean("use_sim_time", value["use_sim_time"]) if value["use_sim_time"] else None,
+        transmit_at_reference_changes=(_boolean("transmit_at_reference_changes", value["transmit_at_reference_changes"])
+                                       if value["transmit_at_reference_changes"] else None))
     names = GRAPH_NODES + (("recorder",) if value["record"] else ())
     robots = _count("robots", value["robots"]) if value["robots"] else 1
     base = value["namespace"].strip("/")

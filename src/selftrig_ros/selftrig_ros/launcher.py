@@ -98,7 +98,8 @@ def format_parameter(value: Any) -> str:
 
 def run_overrides(*, duration: float | None = None, real_time_factor: float | None = None,
                   policy: str | None = None, fallback: str | None = None, record: str | None = None,
-                  use_sim_time: bool | None = None, executor: str | None = None) -> dict[str, dict[str, Any]]:
+                  use_sim_time: bool | None = None, executor: str | None = None,
+                  transmit_at_reference_changes: bool | None = None) -> dict[str, dict[str, Any]]:
     """Node parameter overrides for one run, shared by ``selftrig graph`` and the launch files.
 
     Every argument left None keeps the parameter file's value: config/selftrig.yaml is the one
@@ -111,7 +112,8 @@ def run_overrides(*, duration: float | None = None, real_time_factor: float | No
         overrides["plant_sim"]["duration"] = float(duration)
     if real_time_factor is not None:
         overrides["plant_sim"]["real_time_factor"] = float(real_time_factor)
-    for key, value in (("policy", policy), ("fallback", fallback)):
+    for key, value in (("policy", policy), ("fallback", fallback),
+                       ("transmit_at_reference_changes", transmit_at_reference_changes)):
         if value is not None:
             overrides["trigger_controller"][key] = value
     nodes = [n for n in GRAPH_NODES if n != "plant_sim"]

@@ -52,6 +52,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--reference", type=REFERENCE_PAIR, default=None, metavar="V,W",
                         help="a constant nominal reference (v_r [m/s], w_r [rad/s]) instead of the case study's "
                              "schedule (1, 1) -> (0.6, 0.15) at 1.83 s -> (2, 2) at 8.8 s; its disturbance stays")
+    parser.add_argument("--transmit-at-reference-changes", action="store_true",
+                        help="the controller also transmits at each switch of the reference schedule, as with a "
+                             "planner that announces its changes (not the paper's scheme)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_problem_arguments(parser)
     parser.set_defaults(func=run)
@@ -88,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     periods = args.periods if "periodic" in names else ()
     problem = problem_from_args(args)
 
-    config_options = {"drop_probability": args.drop}
+    config_options = {"drop_probability": args.drop, "transmit_at_reference_changes": args.transmit_at_reference_changes}
     if args.horizon is not None:
         config_options["horizon"] = args.horizon
     if args.particles is not None:

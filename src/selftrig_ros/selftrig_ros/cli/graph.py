@@ -27,6 +27,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="triggering policy (default: the parameter file's)")
     parser.add_argument("--fallback", default=None, choices=("none", "tau_max"),
                         help="what the controller runs when the adp model is unusable")
+    parser.add_argument("--transmit-at-reference-changes", action="store_true",
+                        help="the controller also transmits at each of its reference_changes (the parameter "
+                             "file's: the case study's switches), as with a planner that announces them (not the "
+                             "paper's scheme)")
     parser.add_argument("--record", type=Path, default=None, metavar="DIR",
                         help="also run the recorder node, writing a bag at DIR (must not exist)")
     parser.add_argument("--params", type=Path, default=None, metavar="FILE",
@@ -73,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--record {args.record} already exists")
     overrides = run_overrides(duration=args.duration, real_time_factor=args.rate, policy=args.policy,
                               fallback=args.fallback, record=None if args.record is None else args.record.resolve(),
-                              executor=args.executor)
+                              executor=args.executor,
+                              transmit_at_reference_changes=args.transmit_at_reference_changes or None)
     for node, values in problem_parameters(args, args.log_dir).items():
         overrides.setdefault(node, {}).update(values)
     nodes = GRAPH_NODES if args.record is None else ("recorder",) + GRAPH_NODES

@@ -42,6 +42,39 @@ class Policy(Protocol):
     def decide(self, estimate: np.ndarray, w_hat: np.ndarray) -> Decision: ...
 
 
+def until_reference_change(t: float, tau: float, changes, tau_min: float) -> float:
+    """``tau`` shortened so that the next transmission is the first one at or after the next
+    announced change of the reference.
+
+    A self-triggered policy chooses tau on a model in which the reference stays within the e_w
+    box of the transmitted one; a planned switch of the reference breaks that, and the robot
+    would keep the old input for the rest of the interval. A planner that announces its changes
+    lets the controller transmit at each one (not the paper's scheme).
+
+    Parameters
+    ----------
+    t : time of this transmission [s]; tau : the policy's interval [s] (>= tau_min).
+    changes : increasing times [s] at which the reference changes.
+    tau_min : the shortest interval [s].
+    (All four in one unit: seconds as floats, or integer nanoseconds, which are exact.)
+
+    Returns
+    -------
+    The interval [s]: ``tau`` when no change lies in (t, t + tau); else the time to the first
+    one, at least ``tau_min``, and rounded up so that t + interval does not fall short of it.
+    """
+    for change in changes:
+        if change <= t:
+            continue
+        if change >= t + tau:
+            return tau
+        interval = max(change - t, tau_min)
+        while t + interval < change:  # the subtraction can round t + (change - t) below change
+            interval = float(np.nextafter(interval, np.inf))
+        return interval
+    return tau
+
+
 def held_input(problem: ProblemConfig, estimate, w_hat) -> np.ndarray:
     """u = control_law(x_hat, w_hat) (2,): what every policy holds; it does not depend on tau, so a
     controller can send it before the (slower) decision on the interval."""

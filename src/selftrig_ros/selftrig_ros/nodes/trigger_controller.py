@@ -14,7 +14,10 @@ same stamp (or with the last one when selftrig/transmission_lost reports t_i los
 publishes cmd_vel (TwistStamped, frame base_link, stamp t_i, linear.x = v, angular.z = w: the
 control law, which does not depend on the interval) at once; then the policy decides and the
 node publishes selftrig/tau (Vector3Stamped, stamp t_i, x = tau, y = tau_max,
-z = tau_min) and selftrig/next_transmission (Header, stamp t_i + tau, latched).
+z = tau_min) and selftrig/next_transmission (Header, stamp t_i + tau, latched). With
+``transmit_at_reference_changes`` the interval is cut at the next of ``reference_changes``
+(core.policies.until_reference_change, in integer nanoseconds): the planner's switches of the
+reference, which the policy's model does not know of.
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ from std_msgs.msg import Header
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ModelFileError
-from selftrig_ros.core.policies import Policy, held_input, make_policy
+from selftrig_ros.core.dynamics.reference import ReferenceSchedule
+from selftrig_ros.core.policies import Policy, held_input, make_policy, until_reference_change
 from selftrig_ros.nodes.gate import RECEIVER_MAX_FUTURE_HELP, RECEIVER_MAX_FUTURE_S, MessageGate
 from selftrig_ros.nodes.messages import (
     NS_PER_S,
@@ -54,6 +58,9 @@ _CHECKED = "; when given it must agree with the problem (else the node refuses t
 
 #: Schedules kept by the latched selftrig/next_transmission writer (at 0.1 s intervals, 10 s).
 SCHEDULE_HISTORY = 100
+
+#: The case study's reference changes (reference_generator's default schedule_starts after 0).
+CASE_STUDY_CHANGES = ReferenceSchedule.case_study().starts[1:]
 
 
 @dataclass(frozen=True)
@@ -85,8 +92,19 @@ class ControllerParams:
                                   "noise.e_w_half_width)" + _CHECKED)
     nu_half_width: tuple = param((0.15, 0.15, 0.15), "half widths of the measurement noise box [m, m, rad] "
                                  "(problem: noise.nu_half_width)" + _CHECKED)
+    transmit_at_reference_changes: bool = param(
+        False, "also transmit at each of reference_changes, where the planner switches the reference (not the "
+               "paper's scheme); changeable at runtime, effective at the next transmission", read_only=False)
+    reference_changes: tuple = param(
+        CASE_STUDY_CHANGES, "sim times [s] at which the reference changes (reference_generator's schedule_starts "
+                            "after the first), used with transmit_at_reference_changes", read_only=False)
     max_age: float = param(5.0, "reject stamps older than this [sim s] (0: no check)", low=0.0, high=1e6)
     max_future: float = param(RECEIVER_MAX_FUTURE_S, RECEIVER_MAX_FUTURE_HELP, low=0.0, high=1e6)
+
+    def __post_init__(self) -> None:
+        changes = self.reference_changes
+        if not all(math.isfinite(t) and t > 0 for t in changes) or any(b <= a for a, b in zip(changes, changes[1:])):
+            raise ParameterError(f"reference_changes must be finite sim times > 0 in increasing order, got {list(changes)}")
 
     def problem_config(self, explicit=None) -> ProblemConfig:
         """The problem of ``problem`` / ``problem_set``; refuses explicit parameters that disagree with it.
@@ -284,11 +302,17 @@ class TriggerController(ConfiguredNode):
         if not (math.isfinite(decision.tau) and decision.tau > 0):
             self._gate.reject(ESTIMATE, "policy_output_invalid", f"tau={decision.tau!r}")
             return
+        interval = round(decision.tau * NS_PER_S)
+        if self.config.transmit_at_reference_changes:
+            interval = int(until_reference_change(stamp, interval, [round(t * NS_PER_S) for t in self.config.reference_changes],
+                                                  round(self._problem.tau_min * NS_PER_S)))
+            if interval < round(decision.tau * NS_PER_S):
+                self.diagnostics.count("intervals_cut_at_reference_change")
         tau_msg = Vector3Stamped()
         tau_msg.header.stamp = header_stamp
-        tau_msg.vector.x, tau_msg.vector.y, tau_msg.vector.z = decision.tau, decision.tau_max, self._problem.tau_min
+        tau_msg.vector.x, tau_msg.vector.y, tau_msg.vector.z = interval / NS_PER_S, decision.tau_max, self._problem.tau_min
         self._tau_pub.publish(tau_msg)
-        self._schedule_pub.publish(Header(stamp=to_stamp(stamp + round(decision.tau * NS_PER_S)), frame_id=""))
+        self._schedule_pub.publish(Header(stamp=to_stamp(stamp + interval), frame_id=""))
         for topic in (TAU, NEXT_TRANSMISSION):
             self.diagnostics.published(topic)
         self.diagnostics.set_status("last_expected_cost", f"{decision.expected_cost:.6g}")

@@ -286,7 +286,8 @@ class EvaluationReport:
         reference = ", ".join(f"({v:g}, {w:g}) from {start:g} s" for start, (v, w) in zip(schedule.starts, schedule.velocities))
         lines = [f"{self.episodes} episodes, T = {self.config.horizon:g} s, initial = {self.initial}, "
                  f"seed = {self.seed}, tail window = {self.tail_window:g} s; mean ± 95% CI half width (Student t)",
-                 f"reference: {reference}"]
+                 f"reference: {reference}" + ("; a transmission at every switch (transmit_at_reference_changes)"
+                                              if self.config.transmit_at_reference_changes else "")]
         floor = self.summary(self.policies[0], "feedforward_cost").mean
         if math.isfinite(floor):
             lines.append(f"feed-forward input cost (in every J and tracking, no policy can change it): {floor:.4g}")

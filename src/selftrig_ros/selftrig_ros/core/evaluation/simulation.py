@@ -17,7 +17,8 @@ trigger controller), in the same order and with the same core objects:
    stability bound allows without new information. Before the filter has been initialised (the
    first transmissions lost) there is nothing to decide on: R1 stands still (u = 0, what
    plant_sim does without a command) and the sensor retries after ``initial_retry`` seconds
-   (plant_sim's ``fallback_interval``).
+   (plant_sim's ``fallback_interval``). With ``transmit_at_reference_changes`` every interval the
+   controller schedules is cut at the next switch of the schedule.
 
 The cost is :func:`~selftrig_ros.core.realized_cost.realized_cost` of the true error sampled every
 ``sample_period`` (the robot/pose rate of the ROS graph) with the held input, and of the received
@@ -43,7 +44,7 @@ from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError, ConfigTypeError
 from selftrig_ros.core.dynamics.model import advance_pose, tracking_error, wrap_angle
 from selftrig_ros.core.estimation.particle_filter import FilterSettings, ParticleFilter
-from selftrig_ros.core.policies import Policy
+from selftrig_ros.core.policies import Policy, until_reference_change
 from selftrig_ros.core.evaluation.realized_cost import RealizedCost, realized_cost
 from selftrig_ros.core.dynamics.reference import ReferenceSchedule, ReferenceTrajectory
 from selftrig_ros.core.dynamics.sensor import Sensor
@@ -89,6 +90,9 @@ class EpisodeConfig:
     sample_period : sampling step of the true error for the cost integral [s] (the robot/pose
         period of the ROS graph).
     initial_retry : retry interval [s] while no transmission has been received yet.
+    transmit_at_reference_changes : the controller also transmits at each switch of ``schedule``
+        (:func:`~selftrig_ros.core.policies.until_reference_change`): a planner that announces its
+        reference changes. Not the paper's scheme; off by default.
     """
 
     schedule: ReferenceSchedule = field(default_factory=ReferenceSchedule.case_study)
@@ -102,6 +106,7 @@ class EpisodeConfig:
     reference_noise_half_width: tuple[float, float] = (0.15, 0.15)
     sample_period: float = 0.01
     initial_retry: float = 0.1
+    transmit_at_reference_changes: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.schedule, ReferenceSchedule):
@@ -117,6 +122,8 @@ class EpisodeConfig:
         object.__setattr__(self, "sample_period", period)
         finite_number("disturbance_period", self.disturbance_period, above=0)
         finite_number("initial_retry", self.initial_retry, above=0)
+        if not isinstance(self.transmit_at_reference_changes, bool):
+            raise ConfigError(f"transmit_at_reference_changes must be true or false, got {self.transmit_at_reference_changes!r}")
         drop = self.drop_probability
         if isinstance(drop, bool) or not isinstance(drop, (int, float)) or not (0.0 <= drop < 1.0):
             raise ConfigError(f"drop_probability must lie in [0, 1), got {drop!r}")
@@ -279,6 +286,8 @@ def simulate_episode(*, problem: ProblemConfig, policy: Policy, config: EpisodeC
             u = np.asarray(decision.u, dtype=np.float64)
             tau_max = float(decision.tau_max)
             tau = tau_max if lost else float(decision.tau)
+            if config.transmit_at_reference_changes:
+                tau = until_reference_change(t, tau, config.schedule.starts[1:], problem.tau_min)
         for key, value in (("t", t), ("pose", pose), ("u", u), ("lost", lost), ("x", x_true), ("estimate", estimate),
                            ("tau", tau), ("tau_max", tau_max),
                            ("nu", nan3 if measurement is None else _wrapped_difference(measurement, x_true)),
