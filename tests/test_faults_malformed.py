@@ -59,33 +59,37 @@ class Injector(Node):
 
 
 def _inject_all(node, injector: Injector, executor, topics: dict[str, dict], now_ns) -> list[dict]:
-    """Valid message then each defect on each topic; one row per (topic, defect)."""
+    """Valid message then each defect on each topic; one row per (topic, defect).
+
+    Each message is stamped against the node's clock when it is sent, not when the list was
+    made: the plant's clock runs at 10x, and a defect stamped seconds before it arrives would be
+    judged as another defect (a late out_of_order one as stale_stamp). For the same reason a
+    fresh valid message goes right before the out_of_order one, which is 0.5 s earlier than it.
+    """
     counters = node.diagnostics.counters
     rows = []
     for topic, options in topics.items():
         wait_for(lambda: injector.pubs[topic].get_subscription_count() > 0, 10.0,
                  step=lambda: spin_once(executor, 0.01), what=f"{topic} discovery")
-        messages = [(None, faultutil.valid_message(topic, now_ns()))]
-        last_ns = stamp_ns(messages[0][1].stamp if isinstance(messages[0][1], Header) else messages[0][1].header.stamp)
-        messages += [(kind, faultutil.malformed_message(topic, kind, now_ns(), last_ns))
-                     for kind in faultutil.kinds_for(topic, **options)]
-        for kind, msg in messages:
+        crashes = 0
+
+        def step():
+            nonlocal crashes
+            try:
+                spin_once(executor, 0.01)
+            except Exception:  # a callback raised: exactly what must never happen
+                crashes += 1
+
+        def send(msg, kind) -> None:
+            nonlocal crashes
+            crashes = 0
             before = dict(counters)
             received = f"received/{topic}"
             injector.pubs[topic].publish(msg)
-            crashes = 0
-
-            def step():
-                nonlocal crashes
-                try:
-                    spin_once(executor, 0.01)
-                except Exception:  # a callback raised: exactly what must never happen
-                    crashes += 1
-
             wait_for(lambda: counters.get(received, 0) > before.get(received, 0), 10.0, step=step,
-                     what=f"{node.get_name()} to receive {topic} ({kind})")
+                     what=f"{node.get_name()} to receive {topic} ({kind or 'valid'})")
             if kind is None:
-                continue
+                return
             reason = faultutil.KINDS[kind]
             key = f"rejected/{topic}/{reason}"
             rows.append({"node": node.get_name(), "topic": topic, "kind": kind, "reason": reason, "injected": 1,
@@ -93,6 +97,17 @@ def _inject_all(node, injector: Injector, executor, topics: dict[str, dict], now
                                          and faultutil.rejected_total(counters, topic)
                                          - faultutil.rejected_total(before, topic) == 1),
                          "crashes": crashes})
+
+        def send_valid() -> int:
+            msg = faultutil.valid_message(topic, now_ns())
+            send(msg, None)
+            return stamp_ns(msg.stamp if isinstance(msg, Header) else msg.header.stamp)
+
+        last_ns = send_valid()
+        for kind in faultutil.kinds_for(topic, **options):
+            if kind == "out_of_order":
+                last_ns = send_valid()
+            send(faultutil.malformed_message(topic, kind, now_ns(), last_ns), kind)
     ROWS.extend(rows)
     return rows
 
@@ -195,6 +210,11 @@ def test_trigger_controller_rejects_every_defect_and_keeps_deciding():
             injector.destroy_node()
 
 
+def _set_real_time_factor(plant, rate: float) -> None:
+    result = plant.set_parameters([Parameter("real_time_factor", value=rate)])[0]
+    assert result.successful, result.reason
+
+
 def test_plant_rejects_every_defect_and_finishes_its_run():
     from selftrig_ros.nodes.plant_sim import PlantSim
 
@@ -220,10 +240,16 @@ def test_plant_rejects_every_defect_and_finishes_its_run():
                      what="plant start-up")
             wait_for(lambda: plant.t_ns > 8 * NS_PER_S, 20.0, step=lambda: spin_once(executor, 0.01),
                      what="sim time to pass max_age")
+            # At 10x a message's stamp ages 10 sim seconds per wall second: a round trip slowed to
+            # 0.5 s by a loaded machine made a valid stamp stale (max_age 5 s) and an out_of_order
+            # one count as stale_stamp (1 round in 50 beside a CPU hog). The injection runs at real
+            # time, the rest of the run at 10x (real_time_factor is a runtime parameter).
+            _set_real_time_factor(plant, 1.0)
             rows = _inject_all(plant, injector, executor,
                                {"cmd_vel": {}, "reference/pose": {}, "reference/twist": {},
                                 "selftrig/next_transmission": {"frame_checked": False, "future_checked": False}},
                                lambda: plant.t_ns)
+            _set_real_time_factor(plant, 10.0)
             _assert_all_rejected(rows)
             with pytest.raises(RunComplete):
                 wait_for(lambda: False, 30.0, step=lambda: spin_once(executor, 0.01), what="end of run")
