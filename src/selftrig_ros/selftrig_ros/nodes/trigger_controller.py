@@ -106,6 +106,11 @@ class ControllerParams:
         if not all(math.isfinite(t) and t > 0 for t in changes) or any(b <= a for a, b in zip(changes, changes[1:])):
             raise ParameterError(f"reference_changes must be finite sim times > 0 in increasing order, got {list(changes)}")
 
+    @property
+    def reference_change_stamps(self) -> tuple[int, ...]:
+        """``reference_changes`` in integer nanoseconds of sim time (the stamps' unit)."""
+        return tuple(round(t * NS_PER_S) for t in self.reference_changes)
+
     def problem_config(self, explicit=None) -> ProblemConfig:
         """The problem of ``problem`` / ``problem_set``; refuses explicit parameters that disagree with it.
 
@@ -302,11 +307,11 @@ class TriggerController(ConfiguredNode):
         if not (math.isfinite(decision.tau) and decision.tau > 0):
             self._gate.reject(ESTIMATE, "policy_output_invalid", f"tau={decision.tau!r}")
             return
-        interval = round(decision.tau * NS_PER_S)
+        chosen = interval = round(decision.tau * NS_PER_S)
         if self.config.transmit_at_reference_changes:
-            interval = int(until_reference_change(stamp, interval, [round(t * NS_PER_S) for t in self.config.reference_changes],
+            interval = int(until_reference_change(stamp, chosen, self.config.reference_change_stamps,
                                                   round(self._problem.tau_min * NS_PER_S)))
-            if interval < round(decision.tau * NS_PER_S):
+            if interval < chosen:
                 self.diagnostics.count("intervals_cut_at_reference_change")
         tau_msg = Vector3Stamped()
         tau_msg.header.stamp = header_stamp
