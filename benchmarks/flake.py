@@ -10,7 +10,8 @@ two cores of the reference machine) that run for the whole campaign.
 
 Writes ``--out`` (default build/flake.json) after every round: the commit, per test passes /
 failures / skips and the first line of each failure, and each round's wall time; a failing
-round's whole pytest output stays beside it (``<out>_round_<k>.log``). The exit code is 1 when
+round's whole pytest output stays beside it (``<out>_round_<k>.log``), and so do its tests'
+tmp_path directories with the nodes' logs (``<out>_round_<k>_tmp``). The exit code is 1 when
 any test failed in any round.
 """
 
@@ -20,6 +21,7 @@ import argparse
 import json
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import time
@@ -32,9 +34,11 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_TESTS = ("tests/test_graph.py", "tests/test_graph_startup.py")
 
 
-def _round(tests: list[str], report: Path, log: Path, extra: list[str]) -> dict[str, tuple[str, str]]:
-    """One pytest process, its output in ``log``; {test id: (outcome, first line of the failure)}."""
-    command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--junitxml={report}", *extra, *tests]
+def _round(tests: list[str], report: Path, log: Path, temp: Path, extra: list[str]) -> dict[str, tuple[str, str]]:
+    """One pytest process, its output in ``log`` and its tmp_path directories under ``temp``;
+    {test id: (outcome, first line of the failure)}."""
+    command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--junitxml={report}",
+               f"--basetemp={temp}", *extra, *tests]
     with log.open("w") as output:
         subprocess.run(command, cwd=REPO, stdout=output, stderr=subprocess.STDOUT, check=False)
     outcomes: dict[str, tuple[str, str]] = {}
@@ -78,7 +82,10 @@ def main(argv: list[str] | None = None) -> int:
             round_started = time.monotonic()
             report = args.out.parent / f"flake_round_{os.getpid()}_{index}.xml"
             log = args.out.with_name(f"{args.out.stem}_round_{index + 1}.log")
-            outcomes = _round(args.tests, report, log, shlex.split(args.pytest_args))
+            # The graph tests keep each node's log in tmp_path; pytest's default keeps only the
+            # last three runs' directories, so a failing round's logs were gone three rounds later.
+            temp = args.out.with_name(f"{args.out.stem}_round_{index + 1}_tmp")
+            outcomes = _round(args.tests, report, log, temp, shlex.split(args.pytest_args))
             report.unlink(missing_ok=True)
             for test_id, (outcome, detail) in outcomes.items():
                 entry = counts.setdefault(test_id, {"passed": 0, "failed": 0, "skipped": 0, "failures": []})
@@ -86,8 +93,9 @@ def main(argv: list[str] | None = None) -> int:
                 if outcome == "failed":
                     entry["failures"].append(f"round {index + 1}: {detail}")
             failed = sorted(t for t, (o, _d) in outcomes.items() if o == "failed")
-            if not failed:
-                log.unlink()  # a failing round keeps its whole pytest output next to --out, to find the race
+            if not failed:  # a failing round keeps its pytest output and tmp_path directories next to --out
+                log.unlink()
+                shutil.rmtree(temp, ignore_errors=True)
             result["rounds_done"] = index + 1
             result["round_wall_s"].append(round(time.monotonic() - round_started, 1))
             _write(args.out, result, started)  # after every round: an interrupted campaign keeps what it measured

@@ -10,9 +10,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def test_flake_counts_per_test_and_keeps_the_output_of_a_failing_round(tmp_path):
+def test_flake_counts_per_test_and_keeps_the_output_and_logs_of_a_failing_round(tmp_path):
     tests = tmp_path / "test_sample.py"
-    tests.write_text("def test_passes():\n    pass\n\n\ndef test_fails():\n    assert 1 == 2, 'the reason'\n")
+    tests.write_text("def test_passes(tmp_path):\n    (tmp_path / 'node.log').write_text('passing')\n\n\n"
+                     "def test_fails(tmp_path):\n    (tmp_path / 'node.log').write_text('the node said')\n"
+                     "    assert 1 == 2, 'the reason'\n")
     out = tmp_path / "flake.json"
     completed = subprocess.run([sys.executable, str(REPO / "benchmarks" / "flake.py"), "--runs", "2", "--out", str(out),
                                 str(tests)], cwd=REPO, capture_output=True, text=True, timeout=120)
@@ -23,6 +25,9 @@ def test_flake_counts_per_test_and_keeps_the_output_of_a_failing_round(tmp_path)
     assert (counts["test_passes"]["passed"], counts["test_fails"]["failed"]) == (2, 2)
     assert "the reason" in counts["test_fails"]["failures"][0]
     assert "the reason" in (tmp_path / "flake_round_1.log").read_text()
+    # The failing rounds keep their tests' tmp_path directories (the graph tests' node logs live there).
+    kept = sorted(path.read_text() for path in (tmp_path / "flake_round_2_tmp").rglob("node.log"))
+    assert kept == ["passing", "the node said"], kept
 
 
 def test_clean_clones_reads_the_pytest_summary_and_refuses_a_bad_run_count(tmp_path):
