@@ -215,6 +215,104 @@ def spin_until_stopped(executor, *, deadline: float = math.inf) -> None:
         spin_once(executor, min(SPIN_PERIOD, remaining))
 
 
+#: How long the DDS teardown at the end of :func:`shutdown` (the nodes, and with the last one the
+#: DDS participant) may take [wall s] before the process ends without the rest of it
+#: (:class:`NativeExitTimer`). A clean one takes ~0.15 s here.
+DDS_TEARDOWN_LIMIT = 0.5
+#: What a node writes to stderr when its DDS teardown ran out of :data:`DDS_TEARDOWN_LIMIT`
+#: (libc's ``perror`` appends ": Success").
+TEARDOWN_CUT_MESSAGE = (f"[selftrig] the DDS teardown was still running after {DDS_TEARDOWN_LIMIT:g} s "
+                        "(Fast-DDS issue 6513): leaving without the rest of it")
+
+
+class NativeExitTimer:
+    """Ends the process with an exit code after a delay, from a thread that runs no Python.
+
+    The DDS participant's deletion can spin in Fast DDS 2.14 (eProsima/Fast-DDS#6513): rmw's
+    ``destroy_participant`` calls ``DomainParticipant::set_listener(nullptr)`` with its default
+    infinite timeout, which overflows into a wait that returns at once, so the call busy-loops
+    holding the participant's listener mutex until the discovery callback in flight (a peer
+    leaving at the same moment) has left; that callback needs the same mutex to leave, so under
+    load the two can spin for seconds (native stack of a node at 1 s: the main thread in
+    ``set_listener`` -> ``steady_clock::now``, a receive thread in
+    ``MyRTPSParticipantListener::onWriterDiscovery`` -> ``pthread_mutex_lock``). It holds the
+    GIL throughout (rclpy's ``destroy_when_not_in_use``), so no Python thread, signal handler or
+    the stop watchdog's own code can act, and faulthandler's timer can only exit with 1.
+
+    Two POSIX timers with ``SIGEV_THREAD`` notification call libc functions directly in a thread
+    of glibc's: first ``perror(message)`` (stderr is unbuffered), 10 ms later ``_exit(code)`` (the
+    sigval argument is the message pointer and the code, respectively). :meth:`cancel` deletes
+    them. Linux (glibc) only; elsewhere, or when libc refuses, :meth:`arm` returns False and the
+    stop watchdog remains the bound.
+    """
+
+    _SIGEV_THREAD = 2
+    _CLOCK_MONOTONIC = 1
+    _MESSAGE_LEAD = 0.01
+
+    def __init__(self) -> None:
+        self._timers: list = []
+        self._keep: list = []  # the message buffer and the sigevents, alive while armed
+
+    def arm(self, delay: float, code: int, message: str) -> bool:
+        """Print ``message`` and exit with ``code`` ``delay`` wall seconds from now, unless cancelled."""
+        import ctypes
+
+        class Sigval(ctypes.Union):
+            _fields_ = [("sival_int", ctypes.c_int), ("sival_ptr", ctypes.c_void_p)]
+
+        class Thread(ctypes.Structure):
+            _fields_ = [("function", ctypes.c_void_p), ("attributes", ctypes.c_void_p)]
+
+        class Notification(ctypes.Union):
+            _fields_ = [("pad", ctypes.c_int * 12), ("thread", Thread)]
+
+        class Sigevent(ctypes.Structure):
+            _fields_ = [("value", Sigval), ("signo", ctypes.c_int), ("notify", ctypes.c_int),
+                        ("notification", Notification)]
+
+        class Timespec(ctypes.Structure):
+            _fields_ = [("sec", ctypes.c_long), ("nsec", ctypes.c_long)]
+
+        class Itimerspec(ctypes.Structure):
+            _fields_ = [("interval", Timespec), ("value", Timespec)]
+
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            functions = (libc.perror, libc._exit)
+            create, settime = libc.timer_create, libc.timer_settime
+        except (OSError, AttributeError):
+            return False
+        text = ctypes.create_string_buffer(message.encode())
+        self._keep.append(text)
+        for function, value, after in ((functions[0], Sigval(sival_ptr=ctypes.addressof(text)), delay),
+                                       (functions[1], Sigval(sival_int=int(code)), delay + self._MESSAGE_LEAD)):
+            event = Sigevent(value=value, notify=self._SIGEV_THREAD)
+            event.notification.thread.function = ctypes.cast(function, ctypes.c_void_p)
+            timer = ctypes.c_void_p()
+            if create(self._CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer)) != 0:
+                self.cancel()
+                return False
+            self._timers.append(timer)
+            self._keep.append(event)
+            whole = int(after)
+            expiry = Itimerspec(value=Timespec(whole, int((after - whole) * 1e9)))
+            if settime(timer, 0, ctypes.byref(expiry), None) != 0:
+                self.cancel()
+                return False
+        return True
+
+    def cancel(self) -> None:
+        """Delete the timers (nothing happens any more)."""
+        import ctypes
+
+        delete = ctypes.CDLL(None).timer_delete
+        for timer in self._timers:
+            delete(timer)
+        self._timers.clear()
+        self._keep.clear()
+
+
 #: At shutdown, how long a node waits for its readers to acknowledge what it sent [s]: a
 #: writer destroyed with unacknowledged samples takes them along, and a recorder that is behind
 #: (a loaded machine) then lacks the last estimates and schedules of the run. Within the 1 s a
@@ -244,7 +342,7 @@ def wait_for_all_acked(publishers, timeout: float, *, interruptible: bool = True
     return [publisher.topic_name for publisher in pending]
 
 
-def shutdown(executor, nodes: list) -> bool:
+def shutdown(executor, nodes: list, code: int = 0) -> bool:
     """Tear down in the order rclpy itself uses (its global executor, ros2/demos' composition
     demos): ``executor.shutdown()``, then the nodes, then the context; each step bounded.
 
@@ -265,6 +363,12 @@ def shutdown(executor, nodes: list) -> bool:
     lockstep state of tests/test_shutdown.py; stacks in Node.destroy_node). Left out, the DDS
     participant's shared-memory files are removed by the next participant that finds them
     orphaned, and the other participants drop it when its lease runs out.
+
+    The DDS teardown itself (destroying the nodes and the context) is bounded by
+    :data:`DDS_TEARDOWN_LIMIT`: when Fast DDS spins in it (:class:`NativeExitTimer` explains) the
+    process writes :data:`TEARDOWN_CUT_MESSAGE` and ends with ``code``, as the caller would have:
+    by then every reader has acknowledged and the outputs are closed, so nothing is lost; the
+    other participants drop this one when its lease runs out.
 
     ``executor.shutdown()`` destroys the executor's guard conditions (its wake-up and its SIGINT
     guard condition) and drops its suspended callback generator. Without it they were left to
@@ -303,10 +407,15 @@ def shutdown(executor, nodes: list) -> bool:
             # _wake_executor).
             node.executor = None
         executor.shutdown(timeout_sec=SPIN_PERIOD)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    deadline = NativeExitTimer()
+    deadline.arm(DDS_TEARDOWN_LIMIT, code, TEARDOWN_CUT_MESSAGE)
     for node in nodes:
         node.destroy_node()
     context.try_shutdown()
     context.destroy()
+    deadline.cancel()
     # Everything with an effect outside the process is closed now. What is left is interpreter
     # exit, whose final garbage collections walk every object torch created: 0.36-0.51 s of the
     # 1 s a stop may take (measured on this 2-core machine, torch imported), 0.14-0.18 s when
@@ -445,7 +554,7 @@ def run_node(node_factory: Callable[..., Node], args: list[str] | None = None, *
         rclpy.logging.get_logger(node_factory.__module__.rsplit(".", 1)[-1]).error(f"{type(exc).__name__}: {exc}")
         code = 1
     finally:
-        torn_down = shutdown(executor, nodes)
+        torn_down = shutdown(executor, nodes, code)
     if not torn_down:
         exit_without_teardown(code)
     return code
