@@ -3,7 +3,8 @@
 A flaky test is a bug in the product or in the test; this script measures how often each test
 fails instead of hoping. Each round is one ``pytest`` process (a fresh interpreter, as in CI)
 writing a JUnit XML report; the hog is ``--hog K`` busy-looping processes (K = 1 takes one of the
-two cores of the reference machine) that run for the whole campaign.
+two cores of the reference machine) that run for the whole campaign. Per round it also lists the
+node logs whose node cut its DDS teardown short (``teardown_cuts``, README "Stopping").
 
     .venv/bin/python benchmarks/flake.py --runs 50 --hog 1 tests/test_graph.py tests/test_graph_startup.py
     make flake RUNS=50 HOG=1
@@ -75,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     result: dict = {"tests": args.tests, "pytest_args": args.pytest_args, "commit": _commit(), "runs": args.runs,
                     "rounds_done": 0, "hog_processes": args.hog, "cpu_count": os.cpu_count(), "round_wall_s": [],
-                    "per_test": counts}
+                    "teardown_cuts": [], "per_test": counts}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with cpu_hog(args.hog):
         for index in range(args.runs):
@@ -93,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
                 if outcome == "failed":
                     entry["failures"].append(f"round {index + 1}: {detail}")
             failed = sorted(t for t, (o, _d) in outcomes.items() if o == "failed")
+            result["teardown_cuts"].append(teardown_cuts(temp))
             if not failed:  # a failing round keeps its pytest output and tmp_path directories next to --out
                 log.unlink()
                 shutil.rmtree(temp, ignore_errors=True)
@@ -105,6 +107,17 @@ def main(argv: list[str] | None = None) -> int:
     for test_id, entry in sorted(counts.items()):
         print(f"{entry['passed']:3d} passed {entry['failed']:3d} failed {entry['skipped']:3d} skipped  {test_id}")
     return 0 if result["all_green"] else 1
+
+
+def teardown_cuts(directory: Path) -> list[str]:
+    """The node logs under ``directory`` (a round's tmp_path directories) whose node ended its DDS
+    teardown early (nodes.runtime.TEARDOWN_CUT_MESSAGE), as paths relative to it: how often the
+    Fast DDS spin of README "Stopping" happened, in passing rounds too."""
+    from selftrig_ros.nodes.runtime import TEARDOWN_CUT_MESSAGE
+
+    marker = TEARDOWN_CUT_MESSAGE.split(" after ")[0]
+    return sorted(str(log.relative_to(directory)) for log in directory.rglob("*.log")
+                  if marker in log.read_text(errors="replace"))
 
 
 def _commit() -> str:

@@ -26,6 +26,7 @@ CONFIGS = {
     "grid": {"kind": "grid", "points_per_axis": [11, 11, 3, 2, 2], "update": "nlms", "lr": 0.5},
     "quadratic_residual": {"kind": "quadratic_residual", "hidden": 16, "window_radius": 30.0, "lr": 0.05,
                            "steps_per_fit": 5, "initial_value": 500.0},
+    "polynomial": {"kind": "polynomial", "degree": 2, "window_radius": 0.0, "initial_value": 500.0},
 }
 
 
@@ -588,3 +589,60 @@ def test_mlp_predict_equals_the_torch_forward_of_its_parameters():
     raw = (hidden @ state["output.weight"].T + state["output.bias"])[:, 0].numpy()
     expected = net.settings.output_offset + net.settings.output_scale * raw
     np.testing.assert_allclose(net.predict(probe), expected, rtol=1e-12, atol=1e-12 * net.settings.output_scale)
+
+
+# --------------------------------------------------------------------------------------------
+# polynomial: linear in its coefficients (method lspi)
+# --------------------------------------------------------------------------------------------
+
+def _polynomial(**overrides):
+    return make_approximator({"kind": "polynomial", **overrides}, domain=SMALL, rng=np.random.default_rng(0))
+
+
+def test_polynomial_basis_holds_every_monomial_once_and_the_far_field_with_a_window():
+    plain, windowed = _polynomial(degree=4, window_radius=0.0), _polynomial(degree=4)
+    # Of the C(8, 4) = 70 monomials those with sin^2 x3 are dependent on others: 35 + 20 remain.
+    assert plain.exponents.shape == (55, 4) and plain.global_terms == 0
+    assert windowed.exponents.shape == (69, 4) and windowed.global_terms == 14
+    assert len({tuple(e) for e in plain.exponents}) == 55 and plain.exponents.sum(axis=1).max() == 4
+    assert plain.exponents[:, 2].max() == 1
+    # ... and the rest are independent: a full-rank design on generic states.
+    states = np.column_stack([np.random.default_rng(3).uniform(-1, 1, (500, 3)), np.ones((500, 2))])
+    assert np.linalg.matrix_rank(windowed.basis(states)) == 69
+    row = np.array([[0.3, -0.2, 0.5, 1.0, 1.0]])
+    phi = np.array([0.3, -0.2, np.sin(0.5), 1.0 - np.cos(0.5)])
+    np.testing.assert_allclose(plain.basis(row)[0], [np.prod(phi ** e) for e in plain.exponents], rtol=1e-12)
+
+
+def test_polynomial_far_field_beyond_the_window_is_the_quadratic_alone():
+    approximator = _polynomial(degree=4, window_radius=1.2, window_heading=1.2)
+    rng = np.random.default_rng(1)
+    approximator.set_coefficients(rng.standard_normal(approximator.exponents.shape[0]))
+    far = np.column_stack([rng.uniform(1.3, 3.5, (50, 2)) * rng.choice([-1, 1], (50, 2)), rng.uniform(-3, 3, 50),
+                           np.ones((50, 2))])
+    design = approximator.basis(far)
+    assert np.all(design[:, approximator.global_terms:] == 0.0)
+    np.testing.assert_allclose(approximator.predict(far), design[:, :14] @ approximator.coefficients[:14], rtol=1e-12)
+
+
+def test_polynomial_fit_step_is_the_least_squares_projection_scaled_by_the_step():
+    approximator = _polynomial(degree=3, window_radius=0.0)
+    rng = np.random.default_rng(2)
+    truth = rng.standard_normal(approximator.exponents.shape[0])
+    rows = np.column_stack([rng.uniform(-1, 1, (400, 3)), np.ones((400, 2))])
+    targets = approximator.basis(rows) @ truth
+    approximator.set_step_scale(0.25)
+    approximator.fit_step(rows, targets)
+    np.testing.assert_allclose(approximator.coefficients, 0.25 * truth, atol=1e-9)
+    approximator.set_step_scale(1.0)
+    loss = approximator.fit_step(rows, targets)
+    assert loss > 0 and np.mean((approximator.predict(rows) - targets) ** 2) < 1e-18
+
+
+@pytest.mark.parametrize("key, value, match", [
+    ("degree", 0, "degree"), ("degree", 9, "degree must be <= 8"), ("window_radius", -1.0, "window_radius"),
+    ("window_heading", 4.0, "window_heading"), ("initial_value", float("nan"), "initial_value"),
+])
+def test_polynomial_settings_are_validated(key, value, match):
+    with pytest.raises((ConfigError, ConfigTypeError), match=match):
+        _polynomial(**{key: value})

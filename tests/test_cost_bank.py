@@ -122,3 +122,27 @@ def test_members_that_do_not_belong_together_are_refused(tmp_path):
     (tmp_path / "none").mkdir()
     with pytest.raises(ModelFileError, match="'sampling_lower_bound'"):
         assemble_cost_bank([first, saved_member(tmp_path / "none", 1.0, 1, baseline="none")])
+
+
+def test_a_bank_extended_by_a_member_keeps_its_members_and_widens_its_range(tmp_path):
+    bank_path = tmp_path / "bank.pt"
+    bank, card = assemble_cost_bank([saved_member(tmp_path, 0.1, 0), saved_member(tmp_path, 10.0, 1)])
+    save_checkpoint(bank_path, bank, card, overwrite=True)
+    (tmp_path / "new").mkdir()
+    extended, extended_card = assemble_cost_bank([bank_path, saved_member(tmp_path / "new", 0.01, 2)])
+    assert extended.settings.knots == (0.01, 0.1, 10.0)
+    assert extended_card["training"]["sampling_cost_range"] == [0.01, 10.0]
+    assert [record["network"] for record in extended_card["training"]["bank"]] == ["member_0.01.pt", "member_0.1.pt",
+                                                                                     "member_10.pt"]
+    target = tmp_path / "extended.pt"
+    save_checkpoint(target, extended, extended_card, overwrite=True)
+    for cost in (0.1, 1.0, 10.0):  # at and between the old knots: the old bank exactly
+        grown, _ = load_value_network(target, at_cost(PROBLEM, cost), TAU_MAX)
+        before, _ = load_value_network(bank_path, at_cost(PROBLEM, cost), TAU_MAX)
+        np.testing.assert_allclose(grown.predict(FEATURES), before.predict(FEATURES), rtol=1e-12)
+    newest, _ = load_value_network(target, at_cost(PROBLEM, 0.01), TAU_MAX)
+    alone, _ = load_value_network(tmp_path / "new" / "member_0.01.pt", at_cost(PROBLEM, 0.01), TAU_MAX)
+    np.testing.assert_allclose(newest.predict(FEATURES), alone.predict(FEATURES), rtol=1e-12)
+    (tmp_path / "again").mkdir()
+    with pytest.raises(ModelFileError, match="both trained for sampling_cost 10"):
+        assemble_cost_bank([bank_path, saved_member(tmp_path / "again", 10.0, 3)])

@@ -109,6 +109,8 @@ SINGLE_S = [
     {"kind": "quadratic_residual", "hidden": 10},
     {"kind": "quadratic_residual", "hidden": 10, "segments": [[1.0, 1.0], [2.0, 0.2], [0.4, 2.0]],
      "reference_slopes": True, "window_heading": 2.0},
+    {"kind": "polynomial", "degree": 4},
+    {"kind": "polynomial", "degree": 6, "window_radius": 0.8, "window_heading": 2.0},
 ]
 CONDITIONED = [
     {"kind": "mlp", "hidden": 12, "position_scale": 1.0, "sampling_cost_range": [0.01, 100.0]},
@@ -148,10 +150,11 @@ def _bank(rng, members=SINGLE_S):
     return bank
 
 
+@pytest.mark.parametrize("members", [SINGLE_S[:4], SINGLE_S[2:]], ids=["networks", "with-polynomials"])
 @pytest.mark.parametrize("sampling_cost", [0.01, 0.1, 0.05, 3.0, 10.0, 50.0])
-def test_cost_bank_at_reference_equals_predict_at_and_between_knots(sampling_cost):
+def test_cost_bank_at_reference_equals_predict_at_and_between_knots(sampling_cost, members):
     rng = np.random.default_rng(4)
-    bank = _bank(rng)
+    bank = _bank(rng, members)
     states = _value_rows(rng, PROBLEM.domain)
     for w_hat in REFERENCES[:3]:
         rows = np.column_stack([states, np.tile(w_hat, (states.shape[0], 1)), np.full(states.shape[0], sampling_cost)])

@@ -19,7 +19,7 @@ SCRIPT = """
 import ctypes, sys
 from selftrig_ros.nodes.runtime import NativeExitTimer
 timer = NativeExitTimer()
-assert timer.arm(float(sys.argv[1]), int(sys.argv[2]), "teardown cut")
+assert timer.arm(float(sys.argv[1]), int(sys.argv[2]), "teardown cut", message_lead=float(sys.argv[4]))
 if sys.argv[3] == "cancel":
     timer.cancel()
 ctypes.PyDLL(None).sleep(2)  # in C with the GIL held
@@ -27,20 +27,21 @@ print("slept", flush=True)
 """
 
 
-def _run(delay: float, code: int, mode: str) -> tuple[subprocess.CompletedProcess, float]:
+def _run(delay: float, code: int, mode: str, lead: float = 0.5) -> tuple[subprocess.CompletedProcess, float]:
+    """(the process, its wall time [s]); ``lead`` between the message and the exit: the two timer
+    threads are not ordered otherwise (NativeExitTimer), and a loaded machine can delay the first."""
     started = time.monotonic()
-    result = subprocess.run([sys.executable, "-c", SCRIPT, str(delay), str(code), mode], capture_output=True,
-                            text=True, timeout=30)
+    result = subprocess.run([sys.executable, "-c", SCRIPT, str(delay), str(code), mode, str(lead)],
+                            capture_output=True, text=True, timeout=30)
     return result, time.monotonic() - started
 
 
 @pytest.mark.parametrize("code", [0, 1, 7])
 def test_the_timer_ends_a_process_blocked_in_c_with_the_code_and_says_so(code):
-    result, seconds = _run(0.2, code, "keep")
+    result, _seconds = _run(0.2, code, "keep")
     assert result.returncode == code, result.stderr
     assert "teardown cut: Success" in result.stderr
-    assert "slept" not in result.stdout
-    assert seconds < 2.0  # the block alone takes 2 s (plus the interpreter's start-up)
+    assert "slept" not in result.stdout  # cut inside the 2 s block
 
 
 def test_a_cancelled_timer_does_nothing():

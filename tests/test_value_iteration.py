@@ -303,3 +303,50 @@ def test_shipped_tradeoff_network_trades_where_the_loop_lives():
                 assert np.mean(ratio < 0.15) <= 0.1, (segment, offset, np.round(ratio, 2))
             if trades:
                 assert np.median(ratio) < 0.8, (segment, offset, np.round(ratio, 2))
+
+
+LSPI = dict(method="lspi", stopping="greedy_intervals", batch_size=2048, probe_states=200, max_steps=3, patience=2,
+            lspi_start_period=0.15, sampling_boxes=((0.5, 0.15, 0.15), (0.5, 0.6, 0.6)), reference_points=((1.0, 1.0),),
+            reference_spread=0.0, approximator={"kind": "polynomial", "degree": 4, "window_radius": 0.0})
+
+
+@pytest.mark.slow
+def test_lspi_step_zero_is_the_exact_value_of_the_start_policy():
+    """After one step the value is LSTD's evaluation of periodic 0.15 s (S = 0.001): at the case
+    study's initial error it is that policy's Monte-Carlo cost (1.05 over 120 s on the segment
+    model); a wrong discount, successor order or baseline is off by far more than 2%."""
+    from selftrig_ros.core.dp import reference_optimum as ro
+    from selftrig_ros.core.evaluation.simulation import CASE_STUDY_INITIAL_ERROR
+    from selftrig_ros.core.problem import build_tau_max, load_problem
+
+    problem = load_problem("tradeoff", ["cost.sampling_cost=0.001"])
+    tau_max = build_tau_max(problem)
+    result = train_value_function(problem=problem, tau_max=tau_max,
+                                  config=TrainingConfig(**{**LSPI, "batch_size": 4096, "max_steps": 1}))
+    value = float(result.approximator.predict(np.array([[*CASE_STUDY_INITIAL_ERROR, 1.0, 1.0]]))[0])
+    run = ro.segment_closed_loop(problem, tau_max, np.array([1.0, 1.0]), ro.constant_intervals(0.15), episodes=20,
+                                 seed=0)
+    assert value == pytest.approx(float(run.cost.mean()), rel=0.02)
+    assert result.steps == 1 and len(result.history["intervals"]) == 1
+
+
+def test_lspi_stops_when_the_greedy_intervals_settle_and_needs_a_linear_basis():
+    from selftrig_ros.core.errors import ConfigError
+    from selftrig_ros.core.problem import build_tau_max, load_problem
+
+    problem = load_problem("tradeoff", ["cost.sampling_cost=0.001"])
+    tau_max = build_tau_max(problem)
+    config = TrainingConfig(**{**LSPI, "interval_tolerance": 0.999, "approximator": {"kind": "polynomial", "degree": 2,
+                                                                                    "window_radius": 0.0}})
+    run = train_value_function(problem=problem, tau_max=tau_max, config=config)
+    # Any move counts as settled: the first step has nothing to compare with, so the run stops at
+    # the (1 + patience)-th step.
+    assert run.converged and run.steps == 3 and [row[0] for row in run.history["intervals"]] == [1, 2, 3]
+    with pytest.raises(ConfigError, match="linear in its coefficients"):
+        train_value_function(problem=problem, tau_max=tau_max,
+                             config=dataclasses.replace(config, approximator={"kind": "mlp"}, max_steps=1))
+    for bad, match in (({"stopping": "value_change"}, "greedy_intervals"),
+                       ({"sampling_cost_range": (0.01, 1.0)}, "one sampling cost"),
+                       ({"method": "q_learning"}, "method"), ({"lspi_start_period": -1.0}, "lspi_start_period")):
+        with pytest.raises(ConfigError, match=match):
+            TrainingConfig(**{**LSPI, **bad})

@@ -21,7 +21,7 @@ def register(subparsers) -> None:
     parser.add_argument("--out", type=Path, default=None, help="output directory (default: the models directory)")
     parser.add_argument("--name", default=DEFAULT_NAME, help=f"file stem of the network and card (default: {DEFAULT_NAME})")
     parser.add_argument("--seed", type=SEED, default=None, help="seed (default: the training preset's, 0)")
-    parser.add_argument("--approximator", choices=("mlp", "rbf", "grid", "quadratic_residual"), default=None,
+    parser.add_argument("--approximator", choices=("mlp", "rbf", "grid", "quadratic_residual", "polynomial"), default=None,
                         help="approximator kind (default: the training preset's)")
     parser.add_argument("--max-steps", type=COUNT, default=None)
     parser.add_argument("--batch-size", type=COUNT, default=None)
@@ -102,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     if args.approximator is not None:
         mapping["approximator"] = {"kind": args.approximator}
     config = training_config(mapping, overrides + list(args.train_set))
-    bar = tqdm(total=config.max_steps, desc="value iteration", unit="step")
+    bar = tqdm(total=config.max_steps, desc="policy iteration" if config.method == "lspi" else "value iteration",
+               unit="step")
 
     def progress(step: int, change: float, loss: float) -> None:
         bar.update(step - bar.n)

@@ -142,9 +142,10 @@ def assemble_cost_bank(paths: Iterable[Path]):
 
     Parameters
     ----------
-    paths : two or more ``.pt`` checkpoints whose cards name the same problem (every field but
+    paths : ``.pt`` checkpoints whose cards name the same problem (every field but
         ``cost.sampling_cost``, which must differ between them) and tau_max, each trained for a
-        single S with the ``sampling_lower_bound`` baseline.
+        single S with the ``sampling_lower_bound`` baseline, or a bank, whose members join (a
+        bank is extended by new members without retraining the others); two members at least.
 
     Returns
     -------
@@ -156,9 +157,9 @@ def assemble_cost_bank(paths: Iterable[Path]):
     Raises
     ------
     ModelFileError
-        Fewer than two files, a file that does not load, a member conditioned on S itself or with
-        another baseline, members of different problems (the first differing field named) or two
-        members at the same S.
+        Fewer than two members, a file that does not load, a member conditioned on S itself (but
+        a bank) or with another baseline, members of different problems (the first differing
+        field named) or two members at the same S.
     """
     import torch
 
@@ -166,23 +167,34 @@ def assemble_cost_bank(paths: Iterable[Path]):
     from selftrig_ros.core.artifacts import load_checkpoint
     from selftrig_ros.core.config import Domain, from_mapping
 
-    paths = [Path(path) for path in paths]
-    if len(paths) < 2:
-        raise ModelFileError(f"a cost bank needs at least two member networks, got {len(paths)}")
-    members = []
-    for path in paths:
+    members = []  # (S, where it comes from, approximator, card with its problem and tau_max, record)
+    for path in (Path(path) for path in paths):
         approximator, card = load_checkpoint(path)
-        if (card.get("training") or {}).get("sampling_cost_range"):
-            raise ModelFileError(f"{path} is conditioned on the sampling cost already; a bank member is a network for one S")
+        training = card.get("training") or {}
+        if isinstance(approximator, CostBankApproximator):  # a bank already: its members join, each at its own S
+            for knot, member, record in zip(approximator.settings.knots, approximator.members, training["bank"]):
+                problem = json.loads(json.dumps(card["problem"]))
+                problem["cost"]["sampling_cost"] = knot
+                members.append((float(knot), f"{path} ({record['network']})", member,
+                                {"problem": problem, "tau_max": card["tau_max"], "domain": card.get("domain")}, dict(record)))
+            continue
+        if training.get("sampling_cost_range"):
+            raise ModelFileError(f"{path} is conditioned on the sampling cost already; a bank member is a network for one "
+                                 "S (or a bank, whose members join)")
         if card.get("value_baseline") != "sampling_lower_bound":
             raise ModelFileError(f"{path} has value baseline {card.get('value_baseline')!r}; bank members need "
                                  "'sampling_lower_bound' (their excess over S V_lb1 is what the bank blends)")
-        members.append((float(card["problem"]["cost"]["sampling_cost"]), path, approximator, card))
+        cost = float(card["problem"]["cost"]["sampling_cost"])
+        members.append((cost, str(path), approximator, card,
+                        {"sampling_cost": cost, "network": path.name, "steps": card.get("steps"),
+                         "converged": card.get("converged"), "wall_time_s": card.get("wall_time_s")}))
+    if len(members) < 2:
+        raise ModelFileError(f"a cost bank needs at least two member networks, got {len(members)}")
     members.sort(key=lambda member: member[0])
-    first_cost, first_path, _, first = members[0]
-    for cost, path, _, card in members[1:]:
-        if cost == first_cost:
-            raise ModelFileError(f"{first_path} and {path} are both trained for sampling_cost {cost:g}")
+    first_cost, first_path, _, first, _ = members[0]
+    for (cost, source, _, card, _), (previous_cost, previous_source, *_rest) in zip(members[1:], members):
+        if cost == previous_cost:
+            raise ModelFileError(f"{previous_source} and {source} are both trained for sampling_cost {cost:g}")
         for section in ("problem", "tau_max"):
             ours = json.loads(json.dumps(card[section]))
             theirs = json.loads(json.dumps(first[section]))
@@ -191,24 +203,22 @@ def assemble_cost_bank(paths: Iterable[Path]):
                 theirs["cost"].pop("sampling_cost")
             if ours != theirs:
                 key = next((k for k in sorted(set(ours) | set(theirs)) if ours.get(k) != theirs.get(k)), section)
-                raise ModelFileError(f"{path} was trained for another {section} than {first_path}: {section}.{key} "
+                raise ModelFileError(f"{source} was trained for another {section} than {first_path}: {section}.{key} "
                                      f"{ours.get(key)!r} against {theirs.get(key)!r}")
     knots = [cost for cost, *_ in members]
-    settings = CostBankSettings(knots=tuple(knots), members=tuple(approximator.config() for _, _, approximator, _ in members))
+    settings = CostBankSettings(knots=tuple(knots), members=tuple(member[2].config() for member in members))
     domain = from_mapping(Domain, members[0][2].config()["domain"])
-    bank = CostBankApproximator(settings, domain, [approximator for _, _, approximator, _ in members])
+    bank = CostBankApproximator(settings, domain, [member[2] for member in members])
+    records = [member[4] for member in members]
     card = {
         "problem": first["problem"],
         "tau_max": first["tau_max"],
         "value_baseline": "sampling_lower_bound",
         "domain": first.get("domain"),
-        "training": {"sampling_cost_range": [knots[0], knots[-1]],
-                     "bank": [{"sampling_cost": cost, "network": path.name, "steps": card.get("steps"),
-                               "converged": card.get("converged"), "wall_time_s": card.get("wall_time_s")}
-                              for cost, path, _, card in members]},
-        "converged": all(bool(card.get("converged")) for *_, card in members),
-        "steps": sum(int(card.get("steps") or 0) for *_, card in members),
-        "wall_time_s": sum(float(card.get("wall_time_s") or 0.0) for *_, card in members),
+        "training": {"sampling_cost_range": [knots[0], knots[-1]], "bank": records},
+        "converged": all(bool(record.get("converged")) for record in records),
+        "steps": sum(int(record.get("steps") or 0) for record in records),
+        "wall_time_s": sum(float(record.get("wall_time_s") or 0.0) for record in records),
         "torch_version": torch.__version__,
     }
     return bank, card

@@ -217,8 +217,8 @@ def spin_until_stopped(executor, *, deadline: float = math.inf) -> None:
 
 #: How long the DDS teardown at the end of :func:`shutdown` (the nodes, and with the last one the
 #: DDS participant) may take [wall s] before the process ends without the rest of it
-#: (:class:`NativeExitTimer`). A clean one takes ~0.15 s here.
-DDS_TEARDOWN_LIMIT = 0.5
+#: (:class:`NativeExitTimer`, which ends it 0.1 s after its message). A clean one takes ~0.15 s here.
+DDS_TEARDOWN_LIMIT = 0.4
 #: What a node writes to stderr when its DDS teardown ran out of :data:`DDS_TEARDOWN_LIMIT`
 #: (libc's ``perror`` appends ": Success").
 TEARDOWN_CUT_MESSAGE = (f"[selftrig] the DDS teardown was still running after {DDS_TEARDOWN_LIMIT:g} s "
@@ -239,23 +239,26 @@ class NativeExitTimer:
     GIL throughout (rclpy's ``destroy_when_not_in_use``), so no Python thread, signal handler or
     the stop watchdog's own code can act, and faulthandler's timer can only exit with 1.
 
-    Two POSIX timers with ``SIGEV_THREAD`` notification call libc functions directly in a thread
-    of glibc's: first ``perror(message)`` (stderr is unbuffered), 10 ms later ``_exit(code)`` (the
-    sigval argument is the message pointer and the code, respectively). :meth:`cancel` deletes
-    them. Linux (glibc) only; elsewhere, or when libc refuses, :meth:`arm` returns False and the
-    stop watchdog remains the bound.
+    Two POSIX timers with ``SIGEV_THREAD`` notification call libc functions directly, each in a
+    thread glibc starts at its expiry: first ``perror(message)`` (stderr is unbuffered), then,
+    ``message_lead`` later, ``_exit(code)`` (the sigval argument is the message pointer and the
+    code, respectively). The two threads are not ordered otherwise, so a process starved for
+    longer than the lead can end without the message (measured: a 10 ms lead lost it once at a
+    load average of 7 on two cores); the exit itself does not depend on it. :meth:`cancel`
+    deletes them. Linux (glibc) only; elsewhere, or when libc refuses, :meth:`arm` returns False
+    and the stop watchdog remains the bound.
     """
 
     _SIGEV_THREAD = 2
     _CLOCK_MONOTONIC = 1
-    _MESSAGE_LEAD = 0.01
 
     def __init__(self) -> None:
         self._timers: list = []
         self._keep: list = []  # the message buffer and the sigevents, alive while armed
 
-    def arm(self, delay: float, code: int, message: str) -> bool:
-        """Print ``message`` and exit with ``code`` ``delay`` wall seconds from now, unless cancelled."""
+    def arm(self, delay: float, code: int, message: str, message_lead: float = 0.1) -> bool:
+        """Print ``message`` ``delay`` wall seconds from now and exit with ``code`` ``message_lead``
+        seconds after that, unless cancelled."""
         import ctypes
 
         class Sigval(ctypes.Union):
@@ -286,7 +289,7 @@ class NativeExitTimer:
         text = ctypes.create_string_buffer(message.encode())
         self._keep.append(text)
         for function, value, after in ((functions[0], Sigval(sival_ptr=ctypes.addressof(text)), delay),
-                                       (functions[1], Sigval(sival_int=int(code)), delay + self._MESSAGE_LEAD)):
+                                       (functions[1], Sigval(sival_int=int(code)), delay + message_lead)):
             event = Sigevent(value=value, notify=self._SIGEV_THREAD)
             event.notification.thread.function = ctypes.cast(function, ctypes.c_void_p)
             timer = ctypes.c_void_p()
@@ -368,7 +371,9 @@ def shutdown(executor, nodes: list, code: int = 0) -> bool:
     :data:`DDS_TEARDOWN_LIMIT`: when Fast DDS spins in it (:class:`NativeExitTimer` explains) the
     process writes :data:`TEARDOWN_CUT_MESSAGE` and ends with ``code``, as the caller would have:
     by then every reader has acknowledged and the outputs are closed, so nothing is lost; the
-    other participants drop this one when its lease runs out.
+    other participants drop this one when its lease runs out. So this is the teardown of a node's
+    own process (:func:`run_node`), never of nodes hosted in a process with other work (a test):
+    the timer would end that process too.
 
     ``executor.shutdown()`` destroys the executor's guard conditions (its wake-up and its SIGINT
     guard condition) and drops its suspended callback generator. Without it they were left to

@@ -193,27 +193,71 @@ class BellmanOperator:
             clipped += c
         return q, clipped
 
-    def _q_chunk(self, x, w_hat, tau, value_fn, value_floor) -> tuple[np.ndarray, int]:
+    def _outcomes(self, x, w_hat, tau) -> tuple[np.ndarray, np.ndarray, int]:
+        """Running costs (n, k, M), clipped successor feature rows (n * k * M, 5) in (state,
+        interval, e_w node) order, and how many were clipped, for states (n, 3), references
+        (n, 2) and intervals (n, k)."""
         n, k = tau.shape
         m = self._e_w_weights.size
-        cost = self.problem.cost
         u = control_law(x, w_hat, self.problem.gains)
         # Axes (state, interval, e_w node): per-state and per-interval work is not repeated.
         w_true = w_hat[:, None, None, :] - self._e_w[None, None, :, :]
         running, x_end = interval_outcome(x[:, None, None, :], u[:, None, None, :], w_true, tau[:, :, None],
-                                          cost, self.settings.time_order)
+                                          self.problem.cost, self.settings.time_order)
         successors = np.empty((n, k * m, 5))
         successors[:, :, :3] = x_end.reshape(n, k * m, 3)
         successors[:, :, 3:] = w_hat[:, None, :]
         successors = successors.reshape(n * k * m, 5)
         clipped = _clip_positions(successors[:, :3], self.problem.domain.x_half_width)
+        return running, successors, clipped
+
+    def _q_chunk(self, x, w_hat, tau, value_fn, value_floor) -> tuple[np.ndarray, int]:
+        n, k = tau.shape
+        m = self._e_w_weights.size
+        running, successors, clipped = self._outcomes(x, w_hat, tau)
         floor = np.repeat(value_floor, k * m)
         if self.knows_floor_of(value_fn):
             v_next = floor + np.maximum(value_fn.excess(successors), 0.0)
         else:
             v_next = np.maximum(value_fn(successors), floor)
-        outcome = running + cost.sampling_cost + self.discount(tau)[:, :, None] * v_next.reshape(n, k, m)
+        outcome = running + self.problem.cost.sampling_cost + self.discount(tau)[:, :, None] * v_next.reshape(n, k, m)
         return outcome @ self._e_w_weights, clipped
+
+    def policy_evaluation_terms(self, x: np.ndarray, w_hat: np.ndarray, tau: np.ndarray,
+                                basis: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the evaluation equation of the policy that waits ``tau`` needs on a linear basis.
+
+        V(x) = c(x) + d(x) E[V(x')] is the value of that policy; with V = basis' theta it reads
+        basis(x)' theta = c(x) + d(x) psi(x)' theta, which LSTD solves for theta.
+
+        Parameters
+        ----------
+        x : (N, 3) states; w_hat : (N, 2) transmitted references; tau : (N,) intervals [s].
+        basis : feature rows (R, 5) -> (R, F), e.g. PolynomialApproximator.basis.
+
+        Returns
+        -------
+        c : (N,) expected discounted running cost of the interval plus S (cost units).
+        d : (N,) the discount on the successor's value (:meth:`discount`).
+        psi : (N, F) expected basis at the successor, over the e_w rule (positions clipped to C_x).
+        """
+        x = as_batch(x, 3, "states")
+        w_hat = as_batch(w_hat, 2, "reference velocities")
+        tau = np.asarray(tau, dtype=np.float64).reshape(-1, 1)
+        if not x.shape[0] == w_hat.shape[0] == tau.shape[0]:
+            raise ConfigError(f"states, references and intervals differ in length: {x.shape[0]}, {w_hat.shape[0]}, "
+                              f"{tau.shape[0]}")
+        m = self._e_w_weights.size
+        chunk = max(1, self.settings.chunk_rows // m)
+        cost = np.empty(x.shape[0])
+        successor_basis: list[np.ndarray] = []
+        for start in range(0, x.shape[0], chunk):
+            rows = slice(start, start + chunk)
+            running, successors, _clipped = self._outcomes(x[rows], w_hat[rows], tau[rows])
+            cost[rows] = running[:, 0] @ self._e_w_weights + self.problem.cost.sampling_cost
+            features = basis(successors)
+            successor_basis.append(np.einsum("nmf,m->nf", features.reshape(-1, m, features.shape[1]), self._e_w_weights))
+        return cost, self.discount(tau[:, 0]), np.concatenate(successor_basis)
 
     def knows_floor_of(self, value_fn) -> bool:
         """Whether ``value_fn`` is a FlooredValue of this problem and tau_max provider, so that

@@ -16,7 +16,7 @@ Three parts, each the twin of one piece of the reference:
 - the value at the decision's reference, :func:`reference_values`: within one decision every
   successor has the same reference w_hat (and sampling cost S), so an approximator restricted to
   it is a function of the state alone, its constant inputs folded into the first layer's bias
-  once per decision. ``at_reference`` of the mlp, quadratic_residual and cost_bank approximators
+  once per decision. ``at_reference`` of the mlp, quadratic_residual, polynomial and cost_bank approximators
   packs that restriction from views of their current parameters into a :class:`ReferenceValue`
   (plain arrays, so that one call evaluates any blend of members);
 - the expectation over e_w (:func:`expected_q`) and AdpPolicy's rule (:func:`decide_interval`).
@@ -27,19 +27,22 @@ code from the cache after an edit there.
 
 Layout of a ReferenceValue of P members (member p blended with weight ``share``):
 
-``kinds`` (P, 3) int64: kind (:data:`MLP` or :data:`QUADRATIC_RESIDUAL`), hidden units H_p,
-quadratics A_p (the knots of nonzero weight; 0 for an MLP).
+``kinds`` (P, 3) int64: kind (:data:`MLP`, :data:`QUADRATIC_RESIDUAL` or :data:`POLYNOMIAL`),
+hidden units H_p (a polynomial's terms), quadratics A_p (the knots of nonzero weight; 0 for an
+MLP; a polynomial's global terms, the first A_p of its H_p, which the window does not multiply).
 
 ``reals`` (P, 14) float64, by the column names below: SHARE; BOX_LOW / BOX_HIGH (3 each): the
 MLP's normaliser centre and inverse half width of (x1, x2, x3), the quadratic_residual's domain
 box of (x1, x2, x3); OUTPUT_SUM (sum of the output weights, numpy's pairwise sum as
 base.tanh_layer has it), OUTPUT_BIAS; then per kind: MLP: POSITION_SCALE, WARP (the asinh
 position warp; scale 0 = linear), OUTPUT_OFFSET, OUTPUT_SCALE; quadratic_residual:
-RADIUS_SQUARED, HEADING_SQUARED, RADIUS, HEADING_INPUT, RESIDUAL_SCALE.
+RADIUS_SQUARED, HEADING_SQUARED, RADIUS, HEADING_INPUT, RESIDUAL_SCALE; polynomial: BOX_LOW /
+BOX_HIGH, RADIUS_SQUARED, HEADING_SQUARED.
 
 ``hidden`` (P, H, 5): per hidden unit twice the first-layer weights of x1, x2, x3 (normalised),
 twice the bias with the constant inputs folded in, twice the output weight (rows past H_p
-unused): tanh(a) w = w - 2 w / (exp(2 a) + 1), and doubling is exact in floating point.
+unused): tanh(a) w = w - 2 w / (exp(2 a) + 1), and doubling is exact in floating point. A
+polynomial's rows are its terms: the exponents of (x1, x2, sin x3, 1 - cos x3) and the coefficient.
 
 ``quadratics`` (P, A, 22): per quadratic its knot weight, constant, linear term (4) and lower
 triangular factor (4 x 4, row-major; the upper triangle is not read), reference slopes folded in.
@@ -170,7 +173,7 @@ def interval_outcomes(x, u, w_hat, e_w, taus, time_points, unit_weights, state_w
 # The value at one reference
 # --------------------------------------------------------------------------------------------
 
-MLP, QUADRATIC_RESIDUAL = 0, 1
+MLP, QUADRATIC_RESIDUAL, POLYNOMIAL = 0, 1, 2
 SHARE, BOX_LOW, BOX_HIGH, OUTPUT_SUM, OUTPUT_BIAS = 0, 1, 4, 7, 8
 POSITION_SCALE, WARP, OUTPUT_OFFSET, OUTPUT_SCALE = 9, 10, 11, 12
 RADIUS_SQUARED, HEADING_SQUARED, RADIUS, HEADING_INPUT, RESIDUAL_SCALE = 9, 10, 11, 12, 13
@@ -328,6 +331,52 @@ def _quadratic_residual_value(x1, x2, x3, reals, hidden, units, quadratics, coun
     return value
 
 
+def polynomial_member(reals: np.ndarray, exponents: np.ndarray, coefficients: np.ndarray,
+                      global_terms: int) -> ReferenceValue:
+    """A ReferenceValue of one polynomial member of share 1: ``reals`` (14,) its row but for
+    SHARE, ``exponents`` (F, 4) and ``coefficients`` (F,) its terms, the first ``global_terms``
+    of them not windowed (approximators.polynomial)."""
+    count = exponents.shape[0]
+    kinds = np.array([[POLYNOMIAL, count, global_terms]], dtype=np.int64)
+    row = reals.copy().reshape(1, REALS)
+    row[0, SHARE] = 1.0
+    hidden = np.empty((1, count, HIDDEN_COLUMNS))
+    hidden[0, :, :4] = exponents
+    hidden[0, :, 4] = coefficients
+    return ReferenceValue(kinds, row, hidden, np.zeros((1, 0, QUADRATIC_COLUMNS)))
+
+
+@njit(cache=True)
+def _power(base, exponent):
+    """base ** exponent for a small whole exponent held as a float, by repeated products."""
+    value = 1.0
+    for _ in range(int(exponent)):
+        value *= base
+    return value
+
+
+@njit(cache=True)
+def _polynomial_value(x1, x2, x3, reals, terms, count, global_terms):
+    """PolynomialApproximator.predict of one state: clip to the box, the global terms, the
+    windowed ones (the window's formula is quadratic_residual's)."""
+    x1 = min(max(x1, reals[BOX_LOW]), reals[BOX_HIGH])
+    x2 = min(max(x2, reals[BOX_LOW + 1]), reals[BOX_HIGH + 1])
+    x3 = min(max(x3, reals[BOX_LOW + 2]), reals[BOX_HIGH + 2])
+    phi_4 = 1.0 - math.cos(x3)
+    phi_3 = math.sin(x3)
+    distance = (x1 * x1 + x2 * x2) / reals[RADIUS_SQUARED] + 2.0 * phi_4 / reals[HEADING_SQUARED]
+    window = max(1.0 - distance, 0.0) ** 3
+    far, near = 0.0, 0.0
+    for j in range(count if window > 0 else global_terms):
+        term = terms[j, 4] * _power(x1, terms[j, 0]) * _power(x2, terms[j, 1]) * _power(phi_3, terms[j, 2]) \
+            * _power(phi_4, terms[j, 3])
+        if j < global_terms:
+            far += term
+        else:
+            near += term
+    return far + window * near
+
+
 @njit(cache=True)
 def reference_values(states, kinds, reals, hidden, quadratics):
     """The packed value (module docstring) at states (R, 3) -> (R,), cost units:
@@ -340,6 +389,9 @@ def reference_values(states, kinds, reals, hidden, quadratics):
         for i in range(states.shape[0]):
             if kind == MLP:
                 value = _mlp_value(states[i, 0], states[i, 1], states[i, 2], member_reals, member_hidden, units)
+            elif kind == POLYNOMIAL:
+                value = _polynomial_value(states[i, 0], states[i, 1], states[i, 2], member_reals, member_hidden,
+                                          units, count)
             else:
                 value = _quadratic_residual_value(states[i, 0], states[i, 1], states[i, 2], member_reals,
                                                   member_hidden, units, member_quadratics, count)

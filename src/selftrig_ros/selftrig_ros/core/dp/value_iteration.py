@@ -34,6 +34,7 @@ if TYPE_CHECKING:  # the module loads numba; the policies import it when they co
 
 BASELINES = ("sampling_lower_bound", "none")
 STOPPING_RULES = ("value_change", "greedy_intervals")
+METHODS = ("value_iteration", "lspi")
 EVALUATION_FITS = ("fit_step", "least_squares")
 
 
@@ -60,6 +61,20 @@ class TrainingConfig:
 
     seed: int = 0
     """Seeds the state sampler, the approximator's initialisation and the property probes."""
+    method: str = "value_iteration"
+    """"value_iteration": approximate value iteration, the paper's scheme (with the variants below:
+    fitted steps, modified policy iteration, a tau_max evaluation first). "lspi": least-squares
+    policy iteration (Lagoudakis and Parr 2003, on V rather than Q: the model is known) for an
+    approximator linear in its coefficients (kind polynomial): each step evaluates the greedy
+    policy of the current value *exactly on the basis*, by one linear solve (LSTD) on a batch,
+    instead of one backup toward it; the first policy is periodic ``lspi_start_period``. A step is
+    a policy iteration; the stopping rule is "greedy_intervals" checked every step. Where the
+    greedy interval is short, value iteration contracts by only gamma^tau per backup, and its
+    fitting noise has to stay below S, the decision margin (0.1% of V at S = 0.001): LSTD has
+    neither problem (docs/vi_tradeoff.md, "LSPI")."""
+    lspi_start_period: float = 0.0
+    """method lspi: the period [s] of the first policy evaluated, clipped to [tau_min, tau_max]
+    (0 = tau_max). A real policy, so its value is above V*, near where the greedy step goes."""
     batch_size: int = 512
     """States x' drawn per value-iteration step."""
     max_steps: int = 3000
@@ -196,6 +211,14 @@ class TrainingConfig:
                               "target is valued at; use one")
         if not isinstance(self.evaluation_steps, int) or self.evaluation_steps < 0:
             raise ConfigError(f"evaluation_steps must be an integer >= 0, got {self.evaluation_steps!r}")
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if not (isinstance(self.lspi_start_period, (int, float)) and self.lspi_start_period >= 0):
+            raise ConfigError(f"lspi_start_period must be a number >= 0 [s], got {self.lspi_start_period!r}")
+        if self.method == "lspi" and (self.sampling_cost_range or self.stopping != "greedy_intervals"):
+            raise ConfigError("method lspi trains a value for one sampling cost (no sampling_cost_range) and stops "
+                              f"on greedy_intervals, got sampling_cost_range {self.sampling_cost_range!r}, stopping "
+                              f"{self.stopping!r}")
         if self.stopping not in STOPPING_RULES:
             raise ConfigError(f"stopping must be one of {', '.join(STOPPING_RULES)}, got {self.stopping!r}")
         if not (isinstance(self.interval_tolerance, (int, float)) and 0 < self.interval_tolerance < 1):
@@ -584,6 +607,8 @@ def train_value_function(
         if checkpoint is None or not checkpoint.exists():
             raise ModelFileError(f"cannot resume: no checkpoint at {checkpoint}")
         state = _load_training_state(checkpoint, value, rng, config)
+    if config.method == "lspi":
+        return _train_lspi(value, backups, probe, config, rng, state, checkpoint, progress)
     previous = predict(probe)
     policy: ValueApproximator | None = None  # the frozen copy whose greedy intervals are evaluated
     twin = (with_baseline(make_approximator(approximator_config, domain=problem.domain, rng=rng), config.baseline,
@@ -632,11 +657,7 @@ def train_value_function(
         if config.stopping == "value_change":
             state.below = state.below + 1 if change < config.epsilon and not evaluating else 0
         elif not evaluating and (schedule_step + 1) % config.check_every == 0:
-            percentiles = _interval_percentiles(probe, backups(probe, value)[1])
-            checks = state.history["intervals"]
-            moved = np.max(np.abs(percentiles - np.asarray(checks[-1][1:]))) if checks else math.inf
-            checks.append([state.step + 1, *(float(v) for v in percentiles)])
-            state.below = state.below + 1 if moved < config.interval_tolerance else 0
+            _check_greedy_intervals(state, probe, backups, value, config)
         state.step += 1
         state.history["change"].append(change)
         state.history["loss"].append(float(loss))
@@ -645,7 +666,24 @@ def train_value_function(
             _save_training_state(checkpoint, value, rng, config, state)
         if progress is not None:
             progress(state.step, change, float(loss))
-    wall_time = time.perf_counter() - started
+    return _training_result(value, backups, probe, predict, config, state, time.perf_counter() - started, change)
+
+
+def _check_greedy_intervals(state: "_TrainingState", probe: np.ndarray, backups: "_Backups", value,
+                            config: TrainingConfig) -> None:
+    """One check of the greedy_intervals rule after step ``state.step``: record the greedy
+    tau / tau_max percentiles on the probe set and count the check as settled when none moved by
+    ``interval_tolerance`` since the last one."""
+    percentiles = _interval_percentiles(probe, backups(probe, value)[1])
+    checks = state.history["intervals"]
+    moved = np.max(np.abs(percentiles - np.asarray(checks[-1][1:]))) if checks else math.inf
+    checks.append([state.step + 1, *(float(v) for v in percentiles)])
+    state.below = state.below + 1 if moved < config.interval_tolerance else 0
+
+
+def _training_result(value, backups: "_Backups", probe: np.ndarray, predict, config: TrainingConfig,
+                     state: "_TrainingState", wall_time: float, change: float) -> TrainingResult:
+    """The result of a run that ended: its Bellman residual and greedy intervals on the probe set."""
     residual_value, tau_ratio = backups(probe, value)
     gap = residual_value - predict(probe)
     return TrainingResult(
@@ -668,6 +706,72 @@ def train_value_function(
         desired_properties=_summarise_properties(state.properties),
         history=state.history,
     )
+
+
+def _train_lspi(value: ValueApproximator, backups: "_Backups", probe: np.ndarray, config: TrainingConfig,
+                rng: np.random.Generator, state: "_TrainingState", checkpoint: Path | None,
+                progress: Callable[[int, float, float], None] | None) -> TrainingResult:
+    """Least-squares policy iteration (TrainingConfig.method "lspi"): each step one policy
+    evaluation by LSTD on a fresh batch, of the greedy policy of the current value (of periodic
+    ``lspi_start_period`` at step 0)."""
+    inner = getattr(value, "inner", value)
+    if not (hasattr(inner, "basis") and hasattr(inner, "set_coefficients")):
+        raise ConfigError(f"method lspi needs an approximator linear in its coefficients (kind polynomial), "
+                          f"not {inner.kind!r}")
+    operator = backups.operator(backups.problem.cost.sampling_cost)
+    started = time.perf_counter() - state.elapsed
+    previous = value.predict(probe)
+    change = math.inf
+    while state.step < config.max_steps and state.below < config.patience:
+        features = sample_states(rng, config.batch_size, backups.problem, config)
+        taus = (_start_intervals(operator, features, config) if state.step == 0
+                else bellman_targets(operator, features, value).tau_star)
+        theta, loss = lstd(operator, inner, features, taus, floor=_baseline_of(value, features))
+        inner.set_coefficients(theta)
+        current = value.predict(probe)
+        change = float(np.max(np.abs(current - previous)))
+        previous = current
+        _check_greedy_intervals(state, probe, backups, value, config)
+        state.step += 1
+        state.history["change"].append(change)
+        state.history["loss"].append(loss)
+        if checkpoint is not None:
+            state.elapsed = time.perf_counter() - started
+            _save_training_state(checkpoint, value, rng, config, state)
+        if progress is not None:
+            progress(state.step, change, loss)
+    return _training_result(value, backups, probe, value.predict, config, state, time.perf_counter() - started, change)
+
+
+def _start_intervals(operator: BellmanOperator, features: np.ndarray, config: TrainingConfig) -> np.ndarray:
+    """The intervals (N,) [s] of LSPI's first policy: periodic ``lspi_start_period`` within the bounds."""
+    lower, upper = operator.bounds(features[:, 3:])
+    return np.clip(config.lspi_start_period if config.lspi_start_period > 0 else math.inf, lower, upper)
+
+
+def _baseline_of(value: ValueApproximator, features: np.ndarray) -> np.ndarray:
+    """The baseline (N,) of a value at ``features``: V_lb(w_hat) under LowerBoundedValue, else 0."""
+    inner = getattr(value, "inner", value)
+    return value.predict(features) - inner.predict(features) if inner is not value else np.zeros(features.shape[0])
+
+
+def lstd(operator: BellmanOperator, approximator, features: np.ndarray, taus: np.ndarray,
+         floor: np.ndarray | float = 0.0) -> tuple[np.ndarray, float]:
+    """Coefficients of the value of the policy that waits ``taus`` (N,) [s] at ``features`` (N, 5),
+    on the linear basis of ``approximator`` (its ``basis``), and the mean squared residual of its
+    evaluation equation on the batch.
+
+    V = floor + basis' theta, with ``floor`` (N,) or a scalar a baseline that depends on w_hat
+    only (V_lb: the same at a state and at its successors), solves floor + basis(x)' theta =
+    c + d (floor + psi' theta) (BellmanOperator.policy_evaluation_terms) in the least-squares
+    sense of LSTD: Phi' (Phi - d Psi) theta = Phi' (c - (1 - d) floor).
+    """
+    phi = approximator.basis(features)
+    cost, discount, psi = operator.policy_evaluation_terms(features[:, :3], features[:, 3:], taus, approximator.basis)
+    target = cost - (1.0 - discount) * floor
+    difference = phi - discount[:, None] * psi
+    theta = np.linalg.lstsq(phi.T @ difference, phi.T @ target, rcond=None)[0]
+    return theta, float(np.mean((difference @ theta - target) ** 2))
 
 
 @dataclass

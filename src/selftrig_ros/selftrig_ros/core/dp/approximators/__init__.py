@@ -18,6 +18,10 @@ The paper advocates no architecture; the user picks one by configuration:
     compactly supported window around the origin: outside the window the value is exactly the
     quadratic (the far field cannot drift by extrapolation), inside it the network resolves the
     bowl where the closed loop lives (docs/vi_tradeoff.md, item 8).
+``"polynomial"``
+    Linear in its coefficients: a quadratic form in (x1, x2, sin x3, 1 - cos x3) everywhere plus
+    every monomial of those four up to ``degree`` inside the same window; a policy's value on it
+    is one linear solve (LSTD), which least-squares policy iteration (``method: lspi``) uses.
 ``"cost_bank"``
     One network per sampling cost S_k (``members``, any of the kinds above), blended linearly in
     log S between neighbouring knots: a value for every S in [S_1, S_K] from networks trained at
@@ -31,7 +35,7 @@ the box; callers that must count such states use :func:`clip_features`.
 :func:`desired_properties` measures the paper's Desired Properties (i)-(iii) for one update.
 
 The package: :mod:`.base` (the protocol, normalisation, settings and parameter plumbing),
-:mod:`.mlp`, :mod:`.local` (rbf, grid), :mod:`.quadratic_residual`, :mod:`.cost_bank`, :mod:`.properties`; the
+:mod:`.mlp`, :mod:`.local` (rbf, grid), :mod:`.quadratic_residual`, :mod:`.polynomial`, :mod:`.cost_bank`, :mod:`.properties`; the
 factory :func:`make_approximator` is here.
 """
 
@@ -46,6 +50,7 @@ from selftrig_ros.core.dp.approximators.base import (FEATURES, ValueApproximator
 from selftrig_ros.core.dp.approximators.cost_bank import CostBankApproximator, CostBankSettings
 from selftrig_ros.core.dp.approximators.local import GridApproximator, GridSettings, RBFApproximator, RBFSettings
 from selftrig_ros.core.dp.approximators.mlp import MLPApproximator, MLPSettings
+from selftrig_ros.core.dp.approximators.polynomial import PolynomialApproximator, PolynomialSettings
 from selftrig_ros.core.dp.approximators.properties import desired_properties
 from selftrig_ros.core.dp.approximators.quadratic_residual import (QuadraticResidualApproximator,
                                                                 QuadraticResidualSettings, quadratic_features)
@@ -54,8 +59,8 @@ from selftrig_ros.core.errors import ConfigError, ConfigTypeError
 
 __all__ = ["FEATURES", "ValueApproximator", "clip_features", "desired_properties", "make_approximator",
            "quadratic_features", "MLPSettings", "MLPApproximator", "RBFSettings", "RBFApproximator", "GridSettings",
-           "GridApproximator", "QuadraticResidualSettings", "QuadraticResidualApproximator", "CostBankSettings",
-           "CostBankApproximator"]
+           "GridApproximator", "QuadraticResidualSettings", "QuadraticResidualApproximator", "PolynomialSettings",
+           "PolynomialApproximator", "CostBankSettings", "CostBankApproximator"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -63,17 +68,19 @@ __all__ = ["FEATURES", "ValueApproximator", "clip_features", "desired_properties
 # --------------------------------------------------------------------------------------------
 
 _KINDS = {"mlp": MLPSettings, "rbf": RBFSettings, "grid": GridSettings,
-          "quadratic_residual": QuadraticResidualSettings, "cost_bank": CostBankSettings}
+          "quadratic_residual": QuadraticResidualSettings, "polynomial": PolynomialSettings,
+          "cost_bank": CostBankSettings}
 
 
 def make_approximator(config: Mapping, *, domain: Domain, rng: np.random.Generator) -> ValueApproximator:
-    """Build an approximator from ``{"kind": "mlp" | "rbf" | "grid" | "quadratic_residual" | "cost_bank", ...}``.
+    """Build an approximator from ``{"kind": "mlp" | "rbf" | "grid" | "quadratic_residual" | "polynomial" | "cost_bank", ...}``.
 
     Parameters
     ----------
     config : mapping
         ``kind`` plus the keys of :class:`MLPSettings`, :class:`RBFSettings`,
-        :class:`GridSettings`, :class:`QuadraticResidualSettings` or :class:`CostBankSettings`
+        :class:`GridSettings`, :class:`QuadraticResidualSettings`, :class:`PolynomialSettings` or
+        :class:`CostBankSettings`
         (missing keys take their defaults; a bank's members are built in order, each drawing from
         ``rng`` as it would alone). A ``domain`` entry, as written
         by ``config()``, is accepted when it equals ``domain``.
@@ -108,6 +115,8 @@ def make_approximator(config: Mapping, *, domain: Domain, rng: np.random.Generat
         return MLPApproximator(settings, domain, _torch_generator(rng))
     if kind == "quadratic_residual":
         return QuadraticResidualApproximator(settings, domain, _torch_generator(rng))
+    if kind == "polynomial":
+        return PolynomialApproximator(settings, domain)
     if kind == "cost_bank":
         return CostBankApproximator(settings, domain,
                                     [make_approximator(member, domain=domain, rng=rng) for member in settings.members])

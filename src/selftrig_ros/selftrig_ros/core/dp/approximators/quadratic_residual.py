@@ -98,6 +98,14 @@ _QUADRATIC_WIDTH = 4
 _TRIANGLE = np.triu_indices(_QUADRATIC_WIDTH)
 
 
+def c2_window(features: np.ndarray, radius: float, heading: float) -> np.ndarray:
+    """g(x) = max(0, 1 - d^2)^3 with d^2 = (x1^2 + x2^2) / radius^2 + 2 (1 - cos x3) / heading^2,
+    (N, >= 3) rows -> (N,): a C^2 window around the origin, exactly 0 for d >= 1 (radius [m],
+    heading [rad] its semi-axes)."""
+    d2 = (features[:, 0] ** 2 + features[:, 1] ** 2) / radius ** 2 + 2.0 * (1.0 - np.cos(features[:, 2])) / heading ** 2
+    return np.maximum(1.0 - d2, 0.0) ** 3
+
+
 def quadratic_features(features: np.ndarray) -> np.ndarray:
     """phi(x) = (x1, x2, sin x3, 1 - cos x3), (N, 5) feature rows -> (N, 4): smooth and 2 pi-periodic in x3."""
     x3 = features[:, 2]
@@ -181,9 +189,8 @@ class QuadraticResidualApproximator(_TorchParameters):
     def _terms(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Of clipped rows: window g (N,), residual inputs z (N, width), phi (N, 4), segment (N,),
         knot weights h (N, knots) (rows summing to 1)."""
-        rho, rho3 = self.settings.window_radius, self.settings.window_heading
-        d2 = (x[:, 0] ** 2 + x[:, 1] ** 2) / rho ** 2 + 2.0 * (1.0 - np.cos(x[:, 2])) / rho3 ** 2
-        window = np.maximum(1.0 - d2, 0.0) ** 3
+        rho = self.settings.window_radius
+        window = c2_window(x, rho, self.settings.window_heading)
         z = np.empty_like(x)
         z[:, :2] = x[:, :2] / rho
         z[:, 2] = np.sin(x[:, 2]) * self._heading_input
