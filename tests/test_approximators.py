@@ -600,7 +600,7 @@ def _polynomial(**overrides):
 
 
 def test_polynomial_basis_holds_every_monomial_once_and_the_far_field_with_a_window():
-    plain, windowed = _polynomial(degree=4, window_radius=0.0), _polynomial(degree=4)
+    plain, windowed = _polynomial(degree=4), _polynomial(degree=4, window_radius=1.2)
     # Of the C(8, 4) = 70 monomials those with sin^2 x3 are dependent on others: 35 + 20 remain.
     assert plain.exponents.shape == (55, 4) and plain.global_terms == 0
     assert windowed.exponents.shape == (69, 4) and windowed.global_terms == 14

@@ -34,13 +34,14 @@ class PolynomialSettings:
     ``degree`` is the near field's total degree (55 functions at 4, 140 at 6: :func:`monomial_exponents`);
     ``window_radius`` [m] and ``window_heading`` [rad] are the semi-axes of the C^2 window the
     near field is multiplied by (exactly zero beyond them: there the value is the quadratic far
-    field). ``window_radius`` 0 = no window and no separate far field: the value is the one
-    polynomial everywhere. ``initial_value`` [cost units] is the constant at construction (every
-    other coefficient 0).
+    field). ``window_radius`` 0 (the default) = no window and no separate far field: the value is
+    the one polynomial everywhere; with the window, LSPI ended 5% above periodic sampling at
+    S = 0.001 where the plain polynomial is level with it (docs/vi_tradeoff.md, "LSPI").
+    ``initial_value`` [cost units] is the constant at construction (every other coefficient 0).
     """
 
     degree: int = 4
-    window_radius: float = 1.2
+    window_radius: float = 0.0
     window_heading: float = 1.2
     initial_value: float = 0.0
 
