@@ -751,8 +751,7 @@ def _start_intervals(operator: BellmanOperator, features: np.ndarray, config: Tr
 
 def _baseline_of(value: ValueApproximator, features: np.ndarray) -> np.ndarray:
     """The baseline (N,) of a value at ``features``: V_lb(w_hat) under LowerBoundedValue, else 0."""
-    inner = getattr(value, "inner", value)
-    return value.predict(features) - inner.predict(features) if inner is not value else np.zeros(features.shape[0])
+    return value._floor(features) if isinstance(value, LowerBoundedValue) else np.zeros(features.shape[0])
 
 
 def lstd(operator: BellmanOperator, approximator, features: np.ndarray, taus: np.ndarray,
