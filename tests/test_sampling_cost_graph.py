@@ -2,7 +2,7 @@
 often the robot transmits, and the recorded bag shows it.
 
 The graph runs the tradeoff problem on a constant (1, 1) reference with the shipped bank of
-networks for S in [0.01, 1000] on that segment (models/value_net_tradeoff_s.pt,
+values for S in [0.001, 1000] on that segment (models/value_net_tradeoff_s.pt,
 core.dp.approximators.cost_bank). It starts at S = 0.01, where the optimum transmits about 2.3 times
 a second, and a parameter request switches it to S = 100, where transmitting at tau_max (0.83 s
 at (1, 1): 1.2 per second) is optimal (README, the Pareto sweep). The transmissions are read back
