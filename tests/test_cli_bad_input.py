@@ -26,3 +26,11 @@ def test_train_checks_its_output_directory_before_training(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "value iteration" not in captured.err  # refused before the first step (tqdm writes to stderr)
     assert len(captured.err.strip().splitlines()) == 1 and "a_file" in captured.err
+
+
+def test_optimum_refuses_an_initial_error_outside_its_grid_before_solving(capsys):
+    assert main(["optimum", "--box", "2", "--initial-error", "3,0,0", "--episodes", "2"]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and "--initial-error 3,0,0" in lines[0] and "2 m" in lines[0], captured.err
+    assert "backups" not in captured.err  # refused before the solve's progress bar

@@ -182,3 +182,17 @@ def test_decision_margins_on_a_cheap_transmission_problem():
     assert 0.0 < margins["tau_star_over_tau_max"]["p50"] <= 1.0
     with pytest.raises(Exception, match="burn_in"):
         ro.decision_margins(cheap, bound, cheap_solution, episodes=2, horizon=1.0, burn_in=100)
+
+
+def test_closed_loop_comparison_starts_every_policy_from_the_given_error(problem, tau_max, solution):
+    periodic = {"periodic_0.3": ro.constant_intervals(0.3)}
+    far = (2.0, -1.0, 1.5)
+    report = ro.closed_loop_comparison(problem, tau_max, solution, periodic, episodes=4, horizon=5.0,
+                                       initial_error=far)
+    alone = ro.segment_closed_loop(problem, tau_max, SEGMENT, periodic["periodic_0.3"], initial_error=far,
+                                   episodes=4, horizon=5.0)
+    assert report["initial_error"] == list(far)
+    assert report["policies"]["periodic_0.3"]["cost_mean"] == pytest.approx(float(np.mean(alone.cost)), rel=1e-12)
+    default = ro.closed_loop_comparison(problem, tau_max, solution, periodic, episodes=4, horizon=5.0)
+    assert default["initial_error"] == [0.0, 0.5, 0.0]
+    assert default["policies"]["periodic_0.3"]["cost_mean"] < report["policies"]["periodic_0.3"]["cost_mean"]

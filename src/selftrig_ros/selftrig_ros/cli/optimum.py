@@ -7,7 +7,7 @@ import dataclasses
 import json
 from pathlib import Path
 
-from selftrig_ros.cli.options import (GRID_SHAPE, POSITIVE_VALUES, REFERENCE_PAIR, Bounded, NumberList,
+from selftrig_ros.cli.options import (FINITE, GRID_SHAPE, POSITIVE_VALUES, REFERENCE_PAIR, Bounded, NumberList,
                                       add_problem_arguments, problem_from_args)
 from selftrig_ros.core.paths import VALUE_NET_FILE
 
@@ -32,6 +32,9 @@ def register(subparsers) -> None:
     parser.add_argument("--tol", type=Bounded(float, low=0.0, high=1e6, strict=True), default=1e-3, help="stop when sup |M V - V| < TOL (default: 1e-3)")
     parser.add_argument("--episodes", type=Bounded(int, low=0, high=10**6), default=200,
                         help="closed-loop episodes per policy on the segment model (0 = skip; default: 200)")
+    parser.add_argument("--initial-error", type=NumberList(FINITE, count=3), default="0,0.5,0", metavar="X1,X2,X3",
+                        help="x(0) of every closed-loop episode [m, m, rad] (default: the case study's 0,0.5,0); "
+                             "within the grid's box")
     parser.add_argument("--periods", type=POSITIVE_VALUES, default="0.2,0.3,0.4,0.5,0.6",
                         help="periods [s] of the periodic policies in the closed-loop comparison")
     parser.add_argument("--box-check", type=NumberList(Bounded(float, low=0.0, high=1e3, strict=True)), default=None,
@@ -62,6 +65,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--episodes must be 0 (skip) or >= 2, got {args.episodes}")
     spec = ro.GridSpec(shape=shape, half_width=args.box, position_scale=args.position_scale,
                        heading_scale=args.heading_scale)
+    initial_error = np.asarray(args.initial_error, dtype=np.float64)
+    if np.max(np.abs(initial_error[:2])) > spec.half_width:
+        raise ConfigError(f"--initial-error {','.join(f'{v:g}' for v in initial_error)} lies outside the grid's box "
+                          f"|x1|, |x2| <= {spec.half_width:g} m (--box)")
     tau_max = build_tau_max(problem)
     value, model_path = load_value_network_if_present(args.model, problem, tau_max)
     value_net = None if value is None else value.predict
@@ -101,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
         if value_net is not None:
             adp = AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value_net)
             rules["adp"] = lambda x: adp.intervals(x, np.tile(segment, (x.shape[0], 1)))[0]
-        report["closed_loop"] = ro.closed_loop_comparison(problem, tau_max, solution, rules, episodes=args.episodes)
+        report["closed_loop"] = ro.closed_loop_comparison(problem, tau_max, solution, rules, episodes=args.episodes,
+                                                          initial_error=initial_error)
     if args.margins:
         report["decision_margins"] = ro.decision_margins(problem, tau_max, solution)
     if args.box_check:
@@ -139,8 +147,10 @@ def run(args: argparse.Namespace) -> int:
     if "closed_loop" in report:
         loop = report["closed_loop"]
         optimum = loop["optimum"]
-        print(f"closed loop on the segment model ({loop['episodes']} episodes, {loop['horizon_s']:g} s, common random "
-              f"numbers; feed-forward input cost {optimum['feedforward_cost_mean']:.3f} of every J):")
+        start = ", ".join(f"{v:g}" for v in loop["initial_error"])
+        print(f"closed loop on the segment model ({loop['episodes']} episodes of {loop['horizon_s']:g} s from x(0) = "
+              f"({start}), common random numbers; feed-forward input cost {optimum['feedforward_cost_mean']:.3f} of "
+              f"every J):")
         print(f"{'policy':<14} {'J':>9} {'+-95%':>7} {'vs optimum %':>13} {'tx/s':>6} {'tau/tau_max p10/50/90':>22}")
         for name, entry in [("optimum", optimum | {"excess_over_optimum": 0.0, "excess_ci95": 0.0})] + \
                 list(loop["policies"].items()):

@@ -712,10 +712,12 @@ def constant_intervals(tau: float) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def closed_loop_comparison(problem: ProblemConfig, tau_max, solution: GridSolution, policies: dict[str, Callable], *,
-                           episodes: int = 200, horizon: float = 120.0, seed: int = 0) -> dict:
+                           episodes: int = 200, horizon: float = 120.0, seed: int = 0,
+                           initial_error=CASE_STUDY_INITIAL_ERROR) -> dict:
     """Closed loops of the grid optimum and of ``policies`` on the segment model, on common random numbers.
 
-    ``policies`` maps names to interval rules states (N, 3) -> tau (N,) (for the segment's w_hat).
+    ``policies`` maps names to interval rules states (N, 3) -> tau (N,) (for the segment's w_hat);
+    every episode starts from ``initial_error`` (x1 [m], x2 [m], x3 [rad]).
     The optimum is AdpPolicy's minimiser on the grid value (:class:`GridPolicy`). Returns
     {"optimum": summary, "policies": {name: summary | {"excess_over_optimum": mean paired
     relative excess, "excess_ci95": its half width}}}: the paired difference of each episode's
@@ -725,12 +727,13 @@ def closed_loop_comparison(problem: ProblemConfig, tau_max, solution: GridSoluti
     grid = GridPolicy(problem=problem, tau_max=tau_max, solution=solution)
     rows = lambda x: np.tile(w_hat, (x.shape[0], 1))  # noqa: E731 (a one-line adapter)
     rules = {"optimum": lambda x: grid.intervals(x, rows(x))[0], **policies}
-    runs = {name: segment_closed_loop(problem, tau_max, w_hat, rule, episodes=episodes, horizon=horizon, seed=seed)
+    runs = {name: segment_closed_loop(problem, tau_max, w_hat, rule, initial_error=initial_error, episodes=episodes,
+                                      horizon=horizon, seed=seed)
             for name, rule in rules.items()}
     optimum = runs["optimum"]
     reference = float(np.mean(optimum.cost))
     report: dict = {"optimum": optimum.summary(), "policies": {}, "episodes": episodes, "horizon_s": horizon,
-                    "seed": seed}
+                    "seed": seed, "initial_error": [float(v) for v in initial_error]}
     for name, run in runs.items():
         if name == "optimum":
             continue
