@@ -4,7 +4,7 @@
 #   selftrig train --config tradeoff --training tradeoff_lspi --set cost.sampling_cost=0.001 \
 #     --train-set lspi_start_period=0.15 --name member_S0.001
 # Each step evaluates the greedy policy of the last value exactly on a degree-4 polynomial in
-# (x1, x2, sin x3, 1 - cos x3) (70 coefficients, one linear solve on 8192 states), with no window
+# (x1, x2, sin x3, 1 - cos x3) (55 coefficients, one linear solve on 8192 states), with no window
 # (window_radius 0): inside the 1.2 m window of quadratic_residual, with the quadratic far field
 # beside it, the same run ended 5% above periodic 0.16 s at S = 0.001 (docs/vi_tradeoff.md,
 # "LSPI"). The first policy is periodic
