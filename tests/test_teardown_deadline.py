@@ -56,3 +56,54 @@ def test_the_teardown_bound_leaves_room_before_the_stop_watchdog():
     from selftrig_ros.nodes.runtime import SHUTDOWN_ACK_LIMIT
 
     assert SHUTDOWN_ACK_LIMIT + DDS_TEARDOWN_LIMIT + 0.5 < STOP_LIMIT
+
+
+SHUTDOWN_SCRIPT = """
+import ctypes, sys, time
+import rclpy
+from selftrig_ros.nodes import runtime
+
+class Publisher:
+    topic_name = "/blocked"
+
+    def wait_for_all_acked(self, timeout):
+        if sys.argv[3] == "block":
+            ctypes.PyDLL(None).sleep(3)  # in C with the GIL held, as the blocked DDS wait was
+        return True
+
+class Node:
+    publishers = [Publisher()]
+
+    def close_outputs(self):
+        open(sys.argv[2], "w").write("closed")
+
+    def destroy_node(self):
+        pass
+
+rclpy.init()
+print("returned", runtime.shutdown(None, [Node()], int(sys.argv[1])), flush=True)
+time.sleep(1.0)  # past the acknowledgement bound: a timer left armed would cut here
+print("alive", flush=True)
+"""
+
+
+@pytest.mark.parametrize("mode", ["block", "return"])
+def test_shutdown_bounds_an_acknowledgement_wait_blocked_in_c_after_closing_the_outputs(tmp_path, mode):
+    from selftrig_ros.nodes.runtime import ACK_WAIT_CUT_MESSAGE, ACK_WAIT_OVERRUN, SHUTDOWN_ACK_LIMIT
+
+    marker = tmp_path / "outputs"
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, "-c", SHUTDOWN_SCRIPT, "5", str(marker), mode], capture_output=True,
+                            text=True, timeout=30)
+    seconds = time.monotonic() - started
+    assert marker.read_text() == "closed"  # the bag is closed before anything can be cut
+    if mode == "block":
+        assert result.returncode == 5, result.stderr
+        assert f"{ACK_WAIT_CUT_MESSAGE}: Success" in result.stderr
+        assert "returned" not in result.stdout
+        assert seconds < 3.0  # cut at SHUTDOWN_ACK_LIMIT + ACK_WAIT_OVERRUN, not after the 3 s block
+        assert SHUTDOWN_ACK_LIMIT + ACK_WAIT_OVERRUN + 0.1 < 1.0  # inside the 1 s a stop may take
+    else:
+        assert result.returncode == 0, result.stderr
+        assert "returned True" in result.stdout and "alive" in result.stdout
+        assert "acknowledgements" not in result.stderr

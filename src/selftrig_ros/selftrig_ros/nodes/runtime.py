@@ -321,6 +321,12 @@ class NativeExitTimer:
 #: (a loaded machine) then lacks the last estimates and schedules of the run. Within the 1 s a
 #: stop may take.
 SHUTDOWN_ACK_LIMIT = 0.6
+#: How long the acknowledgement wait may overrun :data:`SHUTDOWN_ACK_LIMIT` inside DDS before the
+#: process leaves without it (:func:`shutdown`) [s].
+ACK_WAIT_OVERRUN = 0.1
+#: What a node writes to stderr then (libc's ``perror`` appends ": Success").
+ACK_WAIT_CUT_MESSAGE = (f"[selftrig] the wait for the readers' acknowledgements was still blocked in DDS after "
+                        f"{SHUTDOWN_ACK_LIMIT + ACK_WAIT_OVERRUN:g} s: leaving without the DDS teardown")
 
 
 def wait_for_all_acked(publishers, timeout: float, *, interruptible: bool = True) -> list[str]:
@@ -349,11 +355,18 @@ def shutdown(executor, nodes: list, code: int = 0) -> bool:
     """Tear down in the order rclpy itself uses (its global executor, ros2/demos' composition
     demos): ``executor.shutdown()``, then the nodes, then the context; each step bounded.
 
-    First every node announces its readiness declaration once more (``node.readiness``, when it
-    has one: every node of a run reads that topic), and its readers get :data:`SHUTDOWN_ACK_LIMIT`
-    (for all the nodes together) to acknowledge what they sent; then ``node.close_outputs()``
-    (when the node has one: the recorder's bag) runs. When a reader did not acknowledge in time, the DDS teardown is left out
-    and False is returned: the caller then ends the process with :func:`exit_without_teardown`.
+    First ``node.close_outputs()`` (when the node has one: the recorder's bag) runs; then every
+    node announces its readiness declaration once more (``node.readiness``, when it has one: every
+    node of a run reads that topic), and its readers get :data:`SHUTDOWN_ACK_LIMIT` (for all the
+    nodes together) to acknowledge what they sent. When a reader did not acknowledge in time, the
+    DDS teardown is left out and False is returned: the caller then ends the process with
+    :func:`exit_without_teardown`. Each ``wait_for_all_acked`` slice should return within its
+    timeout, but one blocked in DDS for seconds, holding the GIL, beside peers that had left
+    without their teardown next to a suspended node (the controller resumed last in the lockstep
+    state of tests/test_shutdown.py, in a clean-clone CI run: the test's dump after its 1 s
+    deadline in ``publisher.wait_for_all_acked``): so the announcement and the wait run under a :class:`NativeExitTimer`
+    too, which ends the process with ``code`` :data:`ACK_WAIT_OVERRUN` after the limit, the
+    outputs already closed.
     The announcement makes every participant of the run a reader to hear from, not only those of
     the node's own data: the DDS teardown writes to every participant (below), so a node whose
     data nobody frozen reads (the reference generator beside a frozen controller) blocked in it
@@ -388,17 +401,24 @@ def shutdown(executor, nodes: list, code: int = 0) -> bool:
     _interrupt_startup = False
     context = executor.context if executor is not None else rclpy.utilities.get_default_context()
     unacknowledged: list[str] = []
-    if nodes and context.ok():
-        for node in nodes:
-            readiness = getattr(node, "readiness", None)
-            if readiness is not None:
-                readiness.announce()
-        unacknowledged = wait_for_all_acked([p for node in nodes for p in node.publishers], SHUTDOWN_ACK_LIMIT,
-                                            interruptible=False)
     for node in nodes:
         close_outputs = getattr(node, "close_outputs", None)
         if close_outputs is not None:
             close_outputs()
+    if nodes and context.ok():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        bound = NativeExitTimer()
+        bound.arm(SHUTDOWN_ACK_LIMIT + ACK_WAIT_OVERRUN, code, ACK_WAIT_CUT_MESSAGE)
+        try:
+            for node in nodes:
+                readiness = getattr(node, "readiness", None)
+                if readiness is not None:
+                    readiness.announce()
+            unacknowledged = wait_for_all_acked([p for node in nodes for p in node.publishers], SHUTDOWN_ACK_LIMIT,
+                                                interruptible=False)
+        finally:
+            bound.cancel()
     if unacknowledged:
         nodes[0].get_logger().warning(
             f"a reader of {unacknowledged[0]} did not acknowledge within {SHUTDOWN_ACK_LIMIT} s (not reading: "
