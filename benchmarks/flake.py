@@ -4,7 +4,8 @@ A flaky test is a bug in the product or in the test; this script measures how of
 fails instead of hoping. Each round is one ``pytest`` process (a fresh interpreter, as in CI)
 writing a JUnit XML report; the hog is ``--hog K`` busy-looping processes (K = 1 takes one of the
 two cores of the reference machine) that run for the whole campaign. Per round it also lists the
-node logs whose node cut its DDS teardown short (``teardown_cuts``, README "Stopping").
+node logs whose node cut its DDS teardown or its acknowledgement wait short (``teardown_cuts``,
+README "Stopping").
 
     .venv/bin/python benchmarks/flake.py --runs 50 --hog 1 tests/test_graph.py tests/test_graph_startup.py
     make flake RUNS=50 HOG=1
@@ -110,14 +111,15 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def teardown_cuts(directory: Path) -> list[str]:
-    """The node logs under ``directory`` (a round's tmp_path directories) whose node ended its DDS
-    teardown early (nodes.runtime.TEARDOWN_CUT_MESSAGE), as paths relative to it: how often the
-    Fast DDS spin of README "Stopping" happened, in passing rounds too."""
-    from selftrig_ros.nodes.runtime import TEARDOWN_CUT_MESSAGE
+    """The node logs under ``directory`` (a round's tmp_path directories) whose node cut a step of
+    its shutdown short, the DDS teardown or the acknowledgement wait before it
+    (nodes.runtime.TEARDOWN_CUT_MESSAGE, ACK_WAIT_CUT_MESSAGE), as paths relative to it: how often
+    the Fast DDS blocks of README "Stopping" happened, in passing rounds too."""
+    from selftrig_ros.nodes.runtime import ACK_WAIT_CUT_MESSAGE, TEARDOWN_CUT_MESSAGE
 
-    marker = TEARDOWN_CUT_MESSAGE.split(" after ")[0]
+    markers = [message.split(" after ")[0] for message in (TEARDOWN_CUT_MESSAGE, ACK_WAIT_CUT_MESSAGE)]
     return sorted(str(log.relative_to(directory)) for log in directory.rglob("*.log")
-                  if marker in log.read_text(errors="replace"))
+                  if any(marker in log.read_text(errors="replace") for marker in markers))
 
 
 def _commit() -> str:

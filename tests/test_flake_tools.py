@@ -12,10 +12,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 def test_flake_counts_per_test_and_keeps_the_output_and_logs_of_a_failing_round(tmp_path):
     tests = tmp_path / "test_sample.py"
-    from selftrig_ros.nodes.runtime import TEARDOWN_CUT_MESSAGE
+    from selftrig_ros.nodes.runtime import ACK_WAIT_CUT_MESSAGE, TEARDOWN_CUT_MESSAGE
 
     tests.write_text("def test_passes(tmp_path):\n    (tmp_path / 'node.log').write_text('passing')\n"
-                     f"    (tmp_path / 'cut.log').write_text({TEARDOWN_CUT_MESSAGE + ': Success'!r})\n\n\n"
+                     f"    (tmp_path / 'cut.log').write_text({TEARDOWN_CUT_MESSAGE + ': Success'!r})\n"
+                     f"    (tmp_path / 'ack.log').write_text({ACK_WAIT_CUT_MESSAGE + ': Success'!r})\n\n\n"
                      "def test_fails(tmp_path):\n    (tmp_path / 'node.log').write_text('the node said')\n"
                      "    assert 1 == 2, 'the reason'\n")
     out = tmp_path / "flake.json"
@@ -29,7 +30,7 @@ def test_flake_counts_per_test_and_keeps_the_output_and_logs_of_a_failing_round(
     assert "the reason" in counts["test_fails"]["failures"][0]
     assert "the reason" in (tmp_path / "flake_round_1.log").read_text()
     # Each round lists the node logs that report a cut DDS teardown (nodes.runtime.NativeExitTimer).
-    assert [[path.rsplit("/", 1)[1] for path in cuts] for cuts in report["teardown_cuts"]] == [["cut.log"], ["cut.log"]]
+    assert [[path.rsplit("/", 1)[1] for path in cuts] for cuts in report["teardown_cuts"]] == [["ack.log", "cut.log"]] * 2
     # The failing rounds keep their tests' tmp_path directories (the graph tests' node logs live there).
     kept = sorted(path.read_text() for path in (tmp_path / "flake_round_2_tmp").rglob("node.log"))
     assert kept == ["passing", "the node said"], kept
