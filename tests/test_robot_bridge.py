@@ -6,8 +6,8 @@ its own clock ticks, publishes nav_msgs/Odometry and takes TwistStamped on
 diff_drive_controller/cmd_vel. Like a simulator started paused, it holds its clock at 0 (still
 publishing the clock and its odometry) until the bridge reports the run started. Against it run the real reference_generator, particle_filter,
 trigger_controller and robot_bridge processes. Checks: the robot follows the reference, every
-transmission after the first comes at the instant the controller scheduled (within three clock
-ticks: nothing is in lockstep here), every command reaches the robot as TwistStamped in
+transmission after the first answers the schedule the controller sent (never before it, and at the
+scheduled instant within one clock tick at the median: nothing is in lockstep here), every command reaches the robot as TwistStamped in
 base_link, and every node exits 0.
 """
 
@@ -45,6 +45,7 @@ DURATION_S = 6.0
 # answer 200 ms and 60 ms of wall time for those, about 40 and 12 times its latency here.
 RATE = 0.5
 CLOCK_STEP_NS = 10_000_000
+FALLBACK_INTERVAL_NS = 100_000_000  # robot_bridge's default fallback_interval, 0.1 s
 ODOM_EVERY = 2  # clock ticks
 
 
@@ -146,12 +147,19 @@ def test_the_bridge_closes_the_loop_around_an_independent_odometry_robot(tmp_pat
     stamps = [stamp_ns(m.header.stamp) for m in measurements]
     assert stamps[0] == 0 and len(stamps) >= DURATION_S / 1.3, stamps
     assert stamps == sorted(stamps)
-    # After the first, each transmission is the controller's schedule after the previous one,
-    # reached within three clock ticks: one tick of the clock plus the wake-up (no lockstep here).
+    # After the first, each transmission answers the controller's schedule after the previous one:
+    # never before it (a fallback transmission would be) and before the fallback interval after it.
+    # How late is a wall-clock latency of two processes (this robot's clock and the bridge's
+    # wake-up) on a shared machine: nothing is in lockstep here, so one descheduling of either
+    # beside a loaded CI machine made a transmission 3.8 ticks late (session 18). So the tick
+    # bound holds for the median, not for every transmission.
     scheduled = sorted(set(s for s in schedules if s > 0))
+    lateness = []
     for previous, current in zip(stamps[:-1], stamps[1:]):
         due = next(s for s in scheduled if s > previous)
-        assert 0 <= current - due <= 3 * CLOCK_STEP_NS, (previous / NS_PER_S, current / NS_PER_S, due / NS_PER_S)
+        assert 0 <= current - due < FALLBACK_INTERVAL_NS, (previous / NS_PER_S, current / NS_PER_S, due / NS_PER_S)
+        lateness.append(current - due)
+    assert np.median(lateness) <= CLOCK_STEP_NS, np.array(lateness) / CLOCK_STEP_NS
     # Every command reached the robot, as TwistStamped in base_link.
     assert len(robot.commands) >= len(stamps) - 1
     assert all(c.header.frame_id == "base_link" for c in robot.commands)
