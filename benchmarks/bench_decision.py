@@ -4,8 +4,8 @@ The value network is ``--model`` (default models/value_net.pt for the paper prob
 default falls back to a freshly initialised MLP from ``make_approximator({"kind": "mlp"}, ...)``,
 the same architecture and cost, other values), checked against ``--problem`` with
 ``--sampling-cost``: with the shipped cost bank (``--model models/value_net_tradeoff_s.pt
---problem tradeoff --sampling-cost 0.05``) an S between two members evaluates both, the slowest
-decision the bank has. ``--runs N`` repeats the measurement N times in a row (the target must
+--problem tradeoff --sampling-cost 3``) an S between two members evaluates both (two networks: the slowest
+decision the bank has). ``--runs N`` repeats the measurement N times in a row (the target must
 hold in each). ``torch.set_num_threads(1)`` as in the ROS nodes. Every decision is
 at a different state (x uniform on [-1, 1]^2 x [-pi, pi], w_hat uniform on the Domain box) and
 is timed alone with perf_counter_ns after a warm-up. OpenBLAS runs one thread, as in the nodes. Target: p99 <= 1 ms.

@@ -38,11 +38,11 @@ sys.path.insert(0, str(HERE))
 BENCHMARKS = {
     "bellman": ("bench_bellman", ["--states", "20000", "--naive-states", "20"], ["--states", "200", "--naive-states", "2"]),
     "decision": ("bench_decision", ["--decisions", "5000", "--runs", "5", "--profile"], ["--decisions", "200"]),
-    # The cost bank between two members (both evaluated): its slowest decision.
+    # The cost bank between two network members (S = 1 and 10, both evaluated): its slowest decision.
     "decision_bank": ("bench_decision", ["--decisions", "5000", "--runs", "5", "--model", "models/value_net_tradeoff_s.pt",
-                                         "--problem", "tradeoff", "--sampling-cost", "0.05"],
+                                         "--problem", "tradeoff", "--sampling-cost", "3"],
                       ["--decisions", "200", "--model", "models/value_net_tradeoff_s.pt", "--problem", "tradeoff",
-                       "--sampling-cost", "0.05"]),
+                       "--sampling-cost", "3"]),
     "training": (None, [], []),
     "filter": ("bench_filter", ["--steps", "5000"], ["--steps", "2000", "--particles", "100"]),
     "taumax": ("bench_taumax", [], ["--batch", "1000"]),

@@ -31,7 +31,7 @@ def test_run_all_quick_writes_results_with_the_expected_keys(tmp_path):
     assert {"p50_ms", "p99_ms", "decisions", "value_function", "meets_target"} <= decision.keys()
     assert decision["p50_ms"] <= decision["p99_ms"]
     bank = document["results"]["decision_bank"]
-    assert "value_net_tradeoff_s.pt, S = 0.05" in bank["value_function"] and bank["p50_ms"] <= bank["p99_ms"]
+    assert "value_net_tradeoff_s.pt, S = 3" in bank["value_function"] and bank["p50_ms"] <= bank["p99_ms"]
     table = (tmp_path / "RESULTS.md").read_text()
     assert "| Quantity | Measured | Target | Met |" in table and "Bellman speed-up" in table
 
