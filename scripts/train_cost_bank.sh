@@ -5,8 +5,8 @@
 # level with the grid optimum near the loop and better than networks far from it; networks by
 # value iteration (config/training/tradeoff_segment.yaml) from S = 1 up, where the optimum is
 # tau_max self-triggering and LSPI's far field is worse (README, "One artifact for every S").
-# About 9 min of one core (under 2 min per network, 10-20 s per polynomial); MEMBERS=DIR keeps the
-# members elsewhere.
+# About 9-12 min of one core (under 3 min per network, 10-40 s per polynomial); MEMBERS=DIR keeps
+# the members elsewhere.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 members=${MEMBERS:-build/bank}

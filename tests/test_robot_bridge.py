@@ -33,6 +33,7 @@ from rosutil import executable, private_context  # noqa: E402
 from selftrig_ros.launcher import Graph  # noqa: E402
 from selftrig_ros.nodes.messages import NS_PER_S, stamp_ns, to_stamp, topic_qos  # noqa: E402
 from selftrig_ros.nodes.readiness import RUNNING, Readiness  # noqa: E402
+from selftrig_ros.nodes.robot_bridge import BridgeParams  # noqa: E402
 
 pytestmark = pytest.mark.graph
 
@@ -45,7 +46,7 @@ DURATION_S = 6.0
 # answer 200 ms and 60 ms of wall time for those, about 40 and 12 times its latency here.
 RATE = 0.5
 CLOCK_STEP_NS = 10_000_000
-FALLBACK_INTERVAL_NS = 100_000_000  # robot_bridge's default fallback_interval, 0.1 s
+FALLBACK_INTERVAL_NS = round(BridgeParams().fallback_interval * NS_PER_S)  # the bridge's default
 ODOM_EVERY = 2  # clock ticks
 
 
