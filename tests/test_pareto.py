@@ -20,7 +20,8 @@ from selftrig_ros.core.evaluation.pareto import (ParetoConfig, event_intervals, 
                                       with_sampling_cost)
 from selftrig_ros.core.policies import EventPolicy
 from selftrig_ros.core.problem import build_tau_max, load_problem
-from selftrig_ros.core.dp.reference_optimum import GridSpec, segment_closed_loop
+from selftrig_ros.core.dp.grid import GridSpec
+from selftrig_ros.core.dp.reference_optimum import segment_closed_loop
 from selftrig_ros.core.dp.value_iteration import TrainingConfig, model_card, train_value_function
 
 TINY_GRID = GridSpec(shape=(9, 9, 8), half_width=4.0, position_scale=0.3, heading_scale=2.0)

@@ -77,7 +77,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _config(args: argparse.Namespace):
     from selftrig_ros.core.evaluation.pareto import ParetoConfig
-    from selftrig_ros.core.dp.reference_optimum import GridSpec
+    from selftrig_ros.core.dp.grid import GridSpec
 
     grid = GridSpec(shape=args.grid, half_width=args.grid_half_width, position_scale=args.position_scale,
                     heading_scale=args.heading_scale)

@@ -11,7 +11,7 @@ from typing import Protocol
 
 import numpy as np
 
-from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings, ValueFunction
+from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings, RegionalValue, ValueFunction
 from selftrig_ros.core.dp.compiled_decision import CompiledDecision
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.errors import ConfigError
@@ -128,12 +128,14 @@ class AdpPolicy:
     time node in one call, whereas a golden-section search would pay the per-call overhead once
     per iteration.
 
-    When every piece of ``value_fn`` has a compiled kernel (the mlp, quadratic_residual and
-    cost_bank approximators, bare or behind the lower-bound wrappers), :meth:`decide` makes its
+    When every piece of ``value_fn`` has a compiled kernel (the mlp, quadratic_residual,
+    polynomial, grid_value and cost_bank approximators, bare or behind the lower-bound wrappers), :meth:`decide` makes its
     one state's decision in one compiled call (core.dp.compiled_decision), equal to
     :meth:`intervals` on that row up to rounding; the kernels are loaded (or, on an empty numba
     cache, compiled) here, by one decision, so that the first real one is not slow. Any other
-    value function, and :meth:`intervals` always, use numpy.
+    value function, and :meth:`intervals` always, use numpy. A
+    :class:`~selftrig_ros.core.dp.bellman.RegionalValue` (a cost bank with a grid far field)
+    has one compiled decision per piece, chosen by the state's region.
     """
 
     name = "adp"
@@ -147,15 +149,20 @@ class AdpPolicy:
         self._value_fn = value_fn
         self._coarse = np.linspace(0.0, 1.0, coarse_points)
         self._fine = np.linspace(0.0, 1.0, fine_points + 2)[1:-1]
-        self._compiled = CompiledDecision.of(self._operator, value_fn, self._coarse, self._fine)
+        # A RegionalValue decides on one piece per state, each on its own compiled decision.
+        self._region = value_fn if isinstance(value_fn, RegionalValue) else None
+        self._compiled = CompiledDecision.of(self._operator, value_fn if self._region is None else self._region.near,
+                                             self._coarse, self._fine)
+        self._far_compiled = (None if self._region is None else
+                              CompiledDecision.of(self._operator, self._region.far, self._coarse, self._fine))
         if self._compiled is not None:
             domain = problem.domain
             self.decide(np.zeros(3), np.array([np.mean(domain.v_r_range), np.mean(domain.w_r_range)]))
 
     @property
     def compiled(self) -> bool:
-        """Whether :meth:`decide` runs on the compiled kernels."""
-        return self._compiled is not None
+        """Whether :meth:`decide` runs on the compiled kernels (both pieces', for a RegionalValue)."""
+        return self._compiled is not None and (self._region is None or self._far_compiled is not None)
 
     def q_curve(self, x: np.ndarray, w: np.ndarray, taus: np.ndarray, value_floor: np.ndarray | None = None) -> np.ndarray:
         return self._operator.q_values(x, w, taus[None, :], self._value_fn, value_floor)[0][0]
@@ -192,13 +199,13 @@ class AdpPolicy:
 
     def decide(self, estimate, w_hat) -> Decision:
         x, w, u = _inputs(self._problem, estimate, w_hat)
-        if self._compiled is None:
+        compiled = self._compiled if self._region is None or self._region.inside(x)[0] else self._far_compiled
+        if compiled is None:
             tau, q, upper = self.intervals(x, w)
             return Decision(tau=float(tau[0]), tau_max=float(upper[0]), u=u, expected_cost=float(q[0]))
         lower, upper = self._operator.bounds(w)
         floor = self._operator.value_lower_bound(w, upper)
-        tau_star, q_star, _clipped = self._compiled.interval(x[0], w[0], u, float(lower[0]), float(upper[0]),
-                                                             float(floor[0]))
+        tau_star, q_star, _clipped = compiled.interval(x[0], w[0], u, float(lower[0]), float(upper[0]), float(floor[0]))
         return Decision(tau=tau_star, tau_max=float(upper[0]), u=u, expected_cost=q_star)
 
 

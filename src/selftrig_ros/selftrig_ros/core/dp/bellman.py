@@ -127,6 +127,44 @@ class FlooredValue:
         return self._operator.value_lower_bound(w_hat)
 
 
+def inside_region(states: np.ndarray, regions: np.ndarray) -> np.ndarray:
+    """Whether each state (N, >= 3) lies in its region, (N, 2) or one (2,) for all: |x1|, |x2| <= a
+    [m] and |x3| <= h [rad] for a region (a, h), x3 wrapped to (-pi, pi]."""
+    regions = np.broadcast_to(regions, (states.shape[0], 2))
+    heading = np.abs(wrap_angle(states[:, 2]))
+    return (np.abs(states[:, :2]) <= regions[:, :1]).all(axis=1) & (heading <= regions[:, 1])
+
+
+class RegionalValue:
+    """Two value functions, each serving the decisions made in its region of the state.
+
+    A decision at a state x inside the region (|x1|, |x2| <= ``half_widths[0]`` [m], |x3| <=
+    ``half_widths[1]`` [rad]) evaluates every successor on ``near``, one outside it on ``far``:
+    :meth:`BellmanOperator.q_values` splits its rows by the decision state. A blend of two fits
+    in a band would mix their slopes within one Q curve, and the greedy rule then picks tau_min
+    wherever the mixture's error grows by more than S over one interval (README, "Far from the
+    loop"). Called on feature rows, it is the piece each row's own state lies in.
+    """
+
+    def __init__(self, near: ValueFunction, far: ValueFunction, half_widths) -> None:
+        self.near = near
+        self.far = far
+        self.half_widths = np.asarray(half_widths, dtype=np.float64).reshape(2)
+
+    def inside(self, x: np.ndarray) -> np.ndarray:
+        """(N,) bool: whether each state (N, >= 3) lies in the near region."""
+        return inside_region(x, self.half_widths)
+
+    def __call__(self, features: np.ndarray) -> np.ndarray:
+        features = as_batch(features, 5, "features")
+        inside = self.inside(features)
+        out = np.empty(features.shape[0])
+        for piece, rows in ((self.near, inside), (self.far, ~inside)):
+            if rows.any():
+                out[rows] = piece(features[rows])
+        return out
+
+
 class BellmanOperator:
     """Batched Bellman backups for one problem and tau_max provider."""
 
@@ -176,10 +214,20 @@ class BellmanOperator:
         """Q(x, w_hat, tau) for states (N, 3), references (N, 2) and intervals (N, K).
 
         ``value_floor`` (N,) is :meth:`value_lower_bound` when the caller has computed it.
-        Returns the (N, K) values and the number of successor states clipped to C_x.
+        Returns the (N, K) values and the number of successor states clipped to C_x. A
+        :class:`RegionalValue` answers each state's row with the piece of its region.
         """
         if value_floor is None:
             value_floor = self.value_lower_bound(w_hat)
+        if isinstance(value_fn, RegionalValue):
+            q = np.empty(tau.shape)
+            clipped = 0
+            inside = value_fn.inside(x)
+            for piece, rows in ((value_fn.near, inside), (value_fn.far, ~inside)):
+                if rows.any():
+                    q[rows], c = self.q_values(x[rows], w_hat[rows], tau[rows], piece, value_floor[rows])
+                    clipped += c
+            return q, clipped
         n, k = tau.shape
         m = self._e_w_weights.size
         rows_per_state = k * m

@@ -27,7 +27,7 @@ code from the cache after an edit there.
 
 Layout of a ReferenceValue of P members (member p blended with weight ``share``):
 
-``kinds`` (P, 3) int64: kind (:data:`MLP`, :data:`QUADRATIC_RESIDUAL` or :data:`POLYNOMIAL`),
+``kinds`` (P, 3) int64: kind (:data:`MLP`, :data:`QUADRATIC_RESIDUAL`, :data:`POLYNOMIAL` or :data:`GRID`),
 hidden units H_p (a polynomial's terms), quadratics A_p (the knots of nonzero weight; 0 for an
 MLP; a polynomial's global terms, the first A_p of its H_p, which the window does not multiply).
 
@@ -37,12 +37,15 @@ box of (x1, x2, x3); OUTPUT_SUM (sum of the output weights, numpy's pairwise sum
 base.tanh_layer has it), OUTPUT_BIAS; then per kind: MLP: POSITION_SCALE, WARP (the asinh
 position warp; scale 0 = linear), OUTPUT_OFFSET, OUTPUT_SCALE; quadratic_residual:
 RADIUS_SQUARED, HEADING_SQUARED, RADIUS, HEADING_INPUT, RESIDUAL_SCALE; polynomial: BOX_LOW /
-BOX_HIGH, RADIUS_SQUARED, HEADING_SQUARED.
+BOX_HIGH, RADIUS_SQUARED, HEADING_SQUARED; grid: GRID_N1, GRID_N2, GRID_N3 (nodes per axis),
+GRID_HALF_WIDTH.
 
 ``hidden`` (P, H, 5): per hidden unit twice the first-layer weights of x1, x2, x3 (normalised),
 twice the bias with the constant inputs folded in, twice the output weight (rows past H_p
 unused): tanh(a) w = w - 2 w / (exp(2 a) + 1), and doubling is exact in floating point. A
 polynomial's rows are its terms: the exponents of (x1, x2, sin x3, 1 - cos x3) and the coefficient.
+A grid's rows, read row-major as one flat sequence, are its x1, x2 and x3 axes and then its node
+values in GridSpec.nodes order (H_p rows of five).
 
 ``quadratics`` (P, A, 22): per quadratic its knot weight, constant, linear term (4) and lower
 triangular factor (4 x 4, row-major; the upper triangle is not read), reference slopes folded in.
@@ -173,10 +176,11 @@ def interval_outcomes(x, u, w_hat, e_w, taus, time_points, unit_weights, state_w
 # The value at one reference
 # --------------------------------------------------------------------------------------------
 
-MLP, QUADRATIC_RESIDUAL, POLYNOMIAL = 0, 1, 2
+MLP, QUADRATIC_RESIDUAL, POLYNOMIAL, GRID = 0, 1, 2, 3
 SHARE, BOX_LOW, BOX_HIGH, OUTPUT_SUM, OUTPUT_BIAS = 0, 1, 4, 7, 8
 POSITION_SCALE, WARP, OUTPUT_OFFSET, OUTPUT_SCALE = 9, 10, 11, 12
 RADIUS_SQUARED, HEADING_SQUARED, RADIUS, HEADING_INPUT, RESIDUAL_SCALE = 9, 10, 11, 12, 13
+GRID_N1, GRID_N2, GRID_N3, GRID_HALF_WIDTH = 9, 10, 11, 12
 REALS = 14
 HIDDEN_COLUMNS = 5
 QUADRATIC_COLUMNS = 22
@@ -377,6 +381,70 @@ def _polynomial_value(x1, x2, x3, reals, terms, count, global_terms):
     return far + window * near
 
 
+def grid_member(axes: tuple[np.ndarray, np.ndarray, np.ndarray], half_width: float,
+                values: np.ndarray) -> ReferenceValue:
+    """A ReferenceValue of one grid member of share 1 (approximators.grid_value): the axes of
+    its GridSpec, the (x1, x2) half width [m] and the node values (n1 n2 n3,) in nodes order."""
+    flat = np.concatenate([*axes, values])
+    rows = -(-flat.size // HIDDEN_COLUMNS)
+    hidden = np.zeros((1, rows, HIDDEN_COLUMNS))
+    hidden.reshape(-1)[:flat.size] = flat
+    reals = np.zeros((1, REALS))
+    reals[0, SHARE] = 1.0
+    reals[0, GRID_N1], reals[0, GRID_N2], reals[0, GRID_N3] = (axis.size for axis in axes)
+    reals[0, GRID_HALF_WIDTH] = half_width
+    return ReferenceValue(np.array([[GRID, rows, 0]], dtype=np.int64), reals, hidden,
+                          np.zeros((1, 0, QUADRATIC_COLUMNS)))
+
+
+@njit(cache=True)
+def _flat(hidden, index):
+    """Entry ``index`` of ``hidden`` (H, 5) read row-major."""
+    return hidden[index // HIDDEN_COLUMNS, index % HIDDEN_COLUMNS]
+
+
+@njit(cache=True)
+def _cell(hidden, start, count, value):
+    """grid._cell on the axis hidden[start:start + count] (flat): (i, t) with value in
+    [axis[i], axis[i + 1]], i clipped to [0, count - 2], t = (value - axis[i]) / (axis[i + 1] - axis[i])."""
+    low, high = 0, count  # np.searchsorted(axis, value, side="right"): the first entry > value
+    while low < high:
+        middle = (low + high) // 2
+        if _flat(hidden, start + middle) <= value:
+            low = middle + 1
+        else:
+            high = middle
+    index = min(max(low - 1, 0), count - 2)
+    left = _flat(hidden, start + index)
+    return index, (value - left) / (_flat(hidden, start + index + 1) - left)
+
+
+@njit(cache=True)
+def _grid_value(x1, x2, x3, reals, hidden):
+    """GridValueFunction of one state (grid.multilinear_stencil: x1, x2 clipped to the box, x3
+    wrapped, on the periodic axis whose first cell runs from the node at pi less 2 pi)."""
+    n1, n2, n3 = int(reals[GRID_N1]), int(reals[GRID_N2]), int(reals[GRID_N3])
+    b = reals[GRID_HALF_WIDTH]
+    i1, t1 = _cell(hidden, 0, n1, min(max(x1, -b), b))
+    i2, t2 = _cell(hidden, n1, n2, min(max(x2, -b), b))
+    heading = wrap_angle(x3)
+    start3 = n1 + n2
+    first, last = _flat(hidden, start3), _flat(hidden, start3 + n3 - 1)
+    if heading < first:  # the cell between the node at pi (as -pi) and the first node
+        c3, t3 = 0, (heading - (last - _TWO_PI)) / (first - (last - _TWO_PI))
+    else:
+        c3, t3 = _cell(hidden, start3, n3, heading)
+        c3 += 1
+    i3, j3 = (c3 - 1) % n3, c3 % n3
+    values = start3 + n3
+    value = 0.0
+    for a1, w1 in ((i1, 1.0 - t1), (i1 + 1, t1)):
+        for a2, w2 in ((i2, 1.0 - t2), (i2 + 1, t2)):
+            for a3, w3 in ((i3, 1.0 - t3), (j3, t3)):
+                value += w1 * w2 * w3 * _flat(hidden, values + (a1 * n2 + a2) * n3 + a3)
+    return value
+
+
 @njit(cache=True)
 def reference_values(states, kinds, reals, hidden, quadratics):
     """The packed value (module docstring) at states (R, 3) -> (R,), cost units:
@@ -392,6 +460,8 @@ def reference_values(states, kinds, reals, hidden, quadratics):
             elif kind == POLYNOMIAL:
                 value = _polynomial_value(states[i, 0], states[i, 1], states[i, 2], member_reals, member_hidden,
                                           units, count)
+            elif kind == GRID:
+                value = _grid_value(states[i, 0], states[i, 1], states[i, 2], member_reals, member_hidden)
             else:
                 value = _quadratic_residual_value(states[i, 0], states[i, 1], states[i, 2], member_reals,
                                                   member_hidden, units, member_quadratics, count)

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from selftrig_ros.core.dp.approximators import ValueApproximator, desired_properties, make_approximator
-from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings, FlooredValue
+from selftrig_ros.core.dp.bellman import BellmanOperator, BellmanSettings, FlooredValue, RegionalValue
 from selftrig_ros.core.config import ProblemConfig, from_mapping
 from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.validation import as_batch
@@ -379,7 +379,8 @@ class SamplingCostConditionedValue(_BaselinedValue):
     net learns only the excess, which stays of the order of the tracking cost at every S while V
     itself spans S / (1 - gamma^tau_max) over the range. ``predict`` takes the usual (N, 5)
     features and answers for the sampling cost of ``problem`` (a FlooredValue, so Bellman
-    operators and policies use it like any single-S network); :meth:`with_sampling_cost` binds
+    operators and policies use it like any single-S network; for a bank with a far field a
+    RegionalValue of two FlooredValues, the members near the loop and the grids beyond); :meth:`with_sampling_cost` binds
     another S in the trained range (the controller's runtime ``sampling_cost``);
     :meth:`fit_step` and :meth:`predict_conditioned` take (N, 6) rows whose last column is S.
     """
@@ -394,14 +395,20 @@ class SamplingCostConditionedValue(_BaselinedValue):
         self.inner = inner
         self.kind = inner.kind
         self.problem = problem
-        excess = _ExcessAtSamplingCost(inner, problem.cost.sampling_cost)
-        self.predict = FlooredValue(excess, problem=problem, tau_max=tau_max)
+        self.tau_max = tau_max
+        cost = problem.cost.sampling_cost
+        excess = _ExcessAtSamplingCost(inner, cost)
+        self.predict: FlooredValue | RegionalValue = FlooredValue(excess, problem=problem, tau_max=tau_max)
+        if getattr(inner, "has_far_field", False):  # a bank with a far field: each piece decides in its region
+            near, far = (FlooredValue(_ExcessAtSamplingCost(piece, cost), problem=problem, tau_max=tau_max)
+                         for piece in (inner.near_field(), inner.far_field()))  # type: ignore[attr-defined]
+            self.predict = RegionalValue(near, far, inner.near_region(cost))  # type: ignore[attr-defined]
         self._unit = FlooredValue(excess, problem=_with_sampling_cost(problem, 1.0), tau_max=tau_max)
 
     def with_sampling_cost(self, sampling_cost: float) -> "SamplingCostConditionedValue":
         """The same network answering for another S (validated against the trained range); shares the weights."""
         return SamplingCostConditionedValue(self.inner, problem=_with_sampling_cost(self.problem, sampling_cost),
-                                            tau_max=self.predict.tau_max)
+                                            tau_max=self.tau_max)
 
     def _floor(self, features: np.ndarray) -> np.ndarray:
         return features[:, 5] * self._unit.lower_bound(features[:, 3:5])
@@ -412,7 +419,7 @@ class SamplingCostConditionedValue(_BaselinedValue):
         return self._floor(features) + self.inner.predict(features)
 
     def clone(self) -> "SamplingCostConditionedValue":
-        return SamplingCostConditionedValue(self.inner.clone(), problem=self.problem, tau_max=self.predict.tau_max)
+        return SamplingCostConditionedValue(self.inner.clone(), problem=self.problem, tau_max=self.tau_max)
 
 
 def check_sampling_cost(sampling_cost: float, trained_range: tuple[float, float]) -> float:

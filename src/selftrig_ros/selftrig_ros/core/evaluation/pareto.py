@@ -50,7 +50,8 @@ from selftrig_ros.core.errors import ConfigError, ConfigTypeError
 from selftrig_ros.core.evaluation.monte_carlo import Summary, _json_safe, evaluate, summarise
 from selftrig_ros.core.dynamics.model import control_law, flow
 from selftrig_ros.core.policies import AdpPolicy, EventPolicy, PeriodicPolicy, TauMaxPolicy
-from selftrig_ros.core.dp.reference_optimum import ClosedLoopResult, GridSpec, constant_intervals, segment_closed_loop, solve
+from selftrig_ros.core.dp.grid import GridSpec
+from selftrig_ros.core.dp.reference_optimum import ClosedLoopResult, constant_intervals, segment_closed_loop, solve
 from selftrig_ros.core.evaluation.simulation import CASE_STUDY_INITIAL_ERROR, EpisodeConfig
 from selftrig_ros.core.validation import as_batch
 

@@ -22,10 +22,14 @@ The paper advocates no architecture; the user picks one by configuration:
     Linear in its coefficients: a quadratic form in (x1, x2, sin x3, 1 - cos x3) everywhere plus
     every monomial of those four up to ``degree`` inside the same window; a policy's value on it
     is one linear solve (LSTD), which least-squares policy iteration (``method: lspi``) uses.
+``"grid_value"``
+    A solved grid value of one segment model (core.dp.reference_optimum.solve), multilinear on
+    a warped grid; not fitted: it is a cost bank's far field.
 ``"cost_bank"``
     One network per sampling cost S_k (``members``, any of the kinds above), blended linearly in
     log S between neighbouring knots: a value for every S in [S_1, S_K] from networks trained at
-    one S each (features (N, 6), the last column S; assembled by ``selftrig bank``).
+    one S each (features (N, 6), the last column S; assembled by ``selftrig bank``), optionally
+    with a grid_value far field per knot that decides outside each member's near region.
 
 Features are rows ``(x1, x2, x3, v_r, w_r)`` (see :data:`FEATURES`). Every approximator maps
 them into the normalised box [-1, 1]^5 of a :class:`~selftrig_ros.core.config.Domain` (x1, x2 by
@@ -35,7 +39,7 @@ the box; callers that must count such states use :func:`clip_features`.
 :func:`desired_properties` measures the paper's Desired Properties (i)-(iii) for one update.
 
 The package: :mod:`.base` (the protocol, normalisation, settings and parameter plumbing),
-:mod:`.mlp`, :mod:`.local` (rbf, grid), :mod:`.quadratic_residual`, :mod:`.polynomial`, :mod:`.cost_bank`, :mod:`.properties`; the
+:mod:`.mlp`, :mod:`.local` (rbf, grid), :mod:`.quadratic_residual`, :mod:`.polynomial`, :mod:`.grid_value`, :mod:`.cost_bank`, :mod:`.properties`; the
 factory :func:`make_approximator` is here.
 """
 
@@ -48,6 +52,7 @@ import numpy as np
 from selftrig_ros.core.dp.approximators.base import (FEATURES, ValueApproximator, _settings_from_config, _torch_generator,
                                                   clip_features)
 from selftrig_ros.core.dp.approximators.cost_bank import CostBankApproximator, CostBankSettings
+from selftrig_ros.core.dp.approximators.grid_value import GridValueApproximator, GridValueSettings
 from selftrig_ros.core.dp.approximators.local import GridApproximator, GridSettings, RBFApproximator, RBFSettings
 from selftrig_ros.core.dp.approximators.mlp import MLPApproximator, MLPSettings
 from selftrig_ros.core.dp.approximators.polynomial import PolynomialApproximator, PolynomialSettings
@@ -60,7 +65,8 @@ from selftrig_ros.core.errors import ConfigError, ConfigTypeError
 __all__ = ["FEATURES", "ValueApproximator", "clip_features", "desired_properties", "make_approximator",
            "quadratic_features", "MLPSettings", "MLPApproximator", "RBFSettings", "RBFApproximator", "GridSettings",
            "GridApproximator", "QuadraticResidualSettings", "QuadraticResidualApproximator", "PolynomialSettings",
-           "PolynomialApproximator", "CostBankSettings", "CostBankApproximator"]
+           "PolynomialApproximator", "GridValueSettings", "GridValueApproximator", "CostBankSettings",
+           "CostBankApproximator"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -69,20 +75,20 @@ __all__ = ["FEATURES", "ValueApproximator", "clip_features", "desired_properties
 
 _KINDS = {"mlp": MLPSettings, "rbf": RBFSettings, "grid": GridSettings,
           "quadratic_residual": QuadraticResidualSettings, "polynomial": PolynomialSettings,
-          "cost_bank": CostBankSettings}
+          "grid_value": GridValueSettings, "cost_bank": CostBankSettings}
 
 
 def make_approximator(config: Mapping, *, domain: Domain, rng: np.random.Generator) -> ValueApproximator:
-    """Build an approximator from ``{"kind": "mlp" | "rbf" | "grid" | "quadratic_residual" | "polynomial" | "cost_bank", ...}``.
+    """Build an approximator from ``{"kind": "mlp" | "rbf" | "grid" | "quadratic_residual" | "polynomial" | "grid_value" | "cost_bank", ...}``.
 
     Parameters
     ----------
     config : mapping
         ``kind`` plus the keys of :class:`MLPSettings`, :class:`RBFSettings`,
-        :class:`GridSettings`, :class:`QuadraticResidualSettings`, :class:`PolynomialSettings` or
-        :class:`CostBankSettings`
+        :class:`GridSettings`, :class:`QuadraticResidualSettings`, :class:`PolynomialSettings`,
+        :class:`GridValueSettings` or :class:`CostBankSettings`
         (missing keys take their defaults; a bank's members are built in order, each drawing from
-        ``rng`` as it would alone). A ``domain`` entry, as written
+        ``rng`` as it would alone, then its far-field members). A ``domain`` entry, as written
         by ``config()``, is accepted when it equals ``domain``.
     domain : Domain
         Normalisation box of the features.
@@ -117,9 +123,12 @@ def make_approximator(config: Mapping, *, domain: Domain, rng: np.random.Generat
         return QuadraticResidualApproximator(settings, domain, _torch_generator(rng))
     if kind == "polynomial":
         return PolynomialApproximator(settings, domain)
+    if kind == "grid_value":
+        return GridValueApproximator(settings, domain)
     if kind == "cost_bank":
         return CostBankApproximator(settings, domain,
-                                    [make_approximator(member, domain=domain, rng=rng) for member in settings.members])
+                                    [make_approximator(member, domain=domain, rng=rng) for member in settings.members],
+                                    [make_approximator(member, domain=domain, rng=rng) for member in settings.far_members])
     return (RBFApproximator if kind == "rbf" else GridApproximator)(settings, domain)
 
 
