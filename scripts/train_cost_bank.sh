@@ -5,8 +5,12 @@
 # level with the grid optimum near the loop and better than networks far from it; networks by
 # value iteration (config/training/tradeoff_segment.yaml) from S = 1 up, where the optimum is
 # tau_max self-triggering and LSPI's far field is worse (README, "One artifact for every S").
-# About 9-12 min of one core (under 3 min per network, 10-40 s per polynomial); MEMBERS=DIR keeps
-# the members elsewhere.
+# Then a far field: at each S the grid optimum of the segment model (25 x 25 x 24 over 4 m), which
+# decides wherever the state is outside the member's near region (0.5 m / 1.6 rad, within the box
+# the member was trained on; README, "Far from the loop").
+# About 7 min of one core on a quiet machine (401 s: under 1 min per network, 4-9 s per polynomial,
+# 5-25 s per grid), about twice that beside other jobs;
+# MEMBERS=DIR keeps the members elsewhere.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 members=${MEMBERS:-build/bank}
@@ -32,4 +36,4 @@ for cost in 1 10 100 1000; do
     --out "$members" --name "member_S$cost" --force --max-steps 250
 done
 "$selftrig" bank "$members"/member_S{0.001,0.00316,0.01,0.0316,0.1,0.316,1,10,100,1000}.pt --name value_net_tradeoff_s \
-  --force
+  --far-field-grid 25,25,24 --near-region 0.5,1.6 --force

@@ -17,7 +17,7 @@ import torch
 
 from selftrig_ros.core.config import ProblemConfig
 from selftrig_ros.core.dp.approximators import make_approximator
-from selftrig_ros.core.dp.bellman import BellmanOperator
+from selftrig_ros.core.dp.bellman import BellmanOperator, RegionalValue
 from selftrig_ros.core.dp.quadrature import tensor_expectation_rule
 from selftrig_ros.core.dp.value_iteration import LowerBoundedValue, SamplingCostConditionedValue
 from selftrig_ros.core.dp import kernels
@@ -196,6 +196,8 @@ def test_compiled_decisions_equal_numpy_for_the_sampling_cost_bank_between_knots
     tau_max = build_tau_max(problem)
     value, _ = load_value_network(MODELS / "value_net_tradeoff_s.pt", problem, tau_max)
     assert isinstance(value, SamplingCostConditionedValue) and value.inner.kind == "cost_bank"
+    # The shipped bank has a grid far field: the states below fall on both sides of its near region.
+    assert isinstance(value.predict, RegionalValue)
     _assert_same_decisions(AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value.predict), problem, 300, 7)
 
 

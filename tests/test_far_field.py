@@ -165,8 +165,9 @@ def test_a_bank_with_a_far_field_loads_and_decides_on_its_pieces(bank_with_far_f
     policy = AdpPolicy(problem=at_cost(0.1), tau_max=TAU_MAX, value_fn=loaded.predict)
     assert policy.compiled  # the members' kernel near the loop, the grids' beyond
     batch, _, _ = policy.intervals(states, np.tile(REFERENCE, (len(states), 1)))
-    single = np.array([policy.decide(state, REFERENCE).tau for state in states])
-    np.testing.assert_allclose(single, batch, rtol=1e-9, atol=1e-12)
+    decisions = [policy.decide(state, REFERENCE) for state in states]
+    np.testing.assert_allclose([d.tau for d in decisions], batch, rtol=1e-9, atol=1e-12)
+    assert [d.info.get("far_field", False) for d in decisions] == [False, False, True, True, True]
     alone = AdpPolicy(problem=at_cost(0.1), tau_max=TAU_MAX, value_fn=loaded.predict.far)
     np.testing.assert_array_equal(batch[2:], alone.intervals(FAR, np.tile(REFERENCE, (3, 1)))[0])
     with pytest.raises(ModelFileError, match="far field"):

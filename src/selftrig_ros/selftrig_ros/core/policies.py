@@ -135,7 +135,8 @@ class AdpPolicy:
     cache, compiled) here, by one decision, so that the first real one is not slow. Any other
     value function, and :meth:`intervals` always, use numpy. A
     :class:`~selftrig_ros.core.dp.bellman.RegionalValue` (a cost bank with a grid far field)
-    has one compiled decision per piece, chosen by the state's region.
+    has one compiled decision per piece, chosen by the state's region; a decision on the far
+    piece says so in its ``info`` (``{"far_field": True}``).
     """
 
     name = "adp"
@@ -199,14 +200,16 @@ class AdpPolicy:
 
     def decide(self, estimate, w_hat) -> Decision:
         x, w, u = _inputs(self._problem, estimate, w_hat)
-        compiled = self._compiled if self._region is None or self._region.inside(x)[0] else self._far_compiled
+        far = self._region is not None and not self._region.inside(x)[0]
+        info = {"far_field": True} if far else {}
+        compiled = self._far_compiled if far else self._compiled
         if compiled is None:
             tau, q, upper = self.intervals(x, w)
-            return Decision(tau=float(tau[0]), tau_max=float(upper[0]), u=u, expected_cost=float(q[0]))
+            return Decision(tau=float(tau[0]), tau_max=float(upper[0]), u=u, expected_cost=float(q[0]), info=info)
         lower, upper = self._operator.bounds(w)
         floor = self._operator.value_lower_bound(w, upper)
         tau_star, q_star, _clipped = compiled.interval(x[0], w[0], u, float(lower[0]), float(upper[0]), float(floor[0]))
-        return Decision(tau=tau_star, tau_max=float(upper[0]), u=u, expected_cost=q_star)
+        return Decision(tau=tau_star, tau_max=float(upper[0]), u=u, expected_cost=q_star, info=info)
 
 
 class EventPolicy:

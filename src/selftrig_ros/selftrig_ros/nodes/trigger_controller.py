@@ -307,6 +307,8 @@ class TriggerController(ConfiguredNode):
         if not (math.isfinite(decision.tau) and decision.tau > 0):
             self._gate.reject(ESTIMATE, "policy_output_invalid", f"tau={decision.tau!r}")
             return
+        if decision.info.get("far_field"):  # a bank's grid decided: the state left the members' region
+            self.diagnostics.count("decisions_far_field")
         chosen = interval = round(decision.tau * NS_PER_S)
         if self.config.transmit_at_reference_changes:
             interval = int(until_reference_change(stamp, chosen, self.config.reference_change_stamps,
