@@ -184,3 +184,19 @@ def test_the_far_field_needs_one_training_reference(tmp_path):
     bank, card = assemble_cost_bank([first, second])
     with pytest.raises(ModelFileError, match="one reference point"):
         add_far_field(bank, card, grid=SMALL_GRID, region_cap=(0.5, 1.2))
+
+
+def test_selftrig_bank_adds_the_far_field_it_is_asked_for(tmp_path, capsys):
+    from selftrig_ros.cli import main
+
+    paths = [str(saved_member(tmp_path, 0.1, 1.0)), str(saved_member(tmp_path, 1.0, 3.0))]
+    assert main(["bank", *paths, "--far-field-grid", "7,7,8", "--far-field-box", "3", "--far-field-position-scale",
+                 "0.5", "--far-field-heading-scale", "1", "--near-region", "0.4,1.0", "--out", str(tmp_path),
+                 "--name", "bank"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    loaded, card = load_value_network(tmp_path / "bank.pt", at_cost(0.3), TAU_MAX)
+    assert isinstance(loaded.predict, RegionalValue)
+    np.testing.assert_array_equal(loaded.predict.half_widths, [0.4, 1.0])
+    assert card["training"]["far_field"]["grid"]["shape"] == [7, 7, 8]
+    assert main(["bank", *paths, "--far-field-grid", "7,7,2", "--out", str(tmp_path), "--name", "other"]) != 0
+    assert "grid shape" in capsys.readouterr().err

@@ -85,8 +85,8 @@ def _with_far_field(bank, card, args: argparse.Namespace):
     grid = GridSpec(shape=args.far_field_grid, half_width=args.far_field_box,
                     position_scale=args.far_field_position_scale, heading_scale=args.far_field_heading_scale)
     with tqdm(total=len(bank.settings.knots), desc="far field", unit="S") as bar:
-        def progress(index: int, count: int, cost: float) -> None:
-            bar.n = index
+        def progress(index: int, count: int, cost: float) -> None:  # called before the solve at knot ``index``
+            bar.update(index - bar.n)
             bar.set_postfix_str(f"S = {cost:g}")
 
         result = add_far_field(bank, card, grid=grid, region_cap=tuple(args.near_region),

@@ -307,12 +307,12 @@ def add_far_field(bank, card: dict, *, grid, region_cap: tuple[float, float], re
 
 def _members_reference(records: list[dict]) -> list[float]:
     """The one (v_r, w_r) every bank member was trained at, from their records."""
-    points = {json.dumps(record.get("reference_points")) for record in records}
-    spreads = {record.get("reference_spread") for record in records}
-    if len(points) != 1 or None in spreads or spreads != {0.0} or len(json.loads(points.pop()) or []) != 1:
+    points = [record.get("reference_points") for record in records]
+    one_point = all(point == points[0] for point in points) and isinstance(points[0], list) and len(points[0]) == 1
+    if not (one_point and all(record.get("reference_spread") == 0 for record in records)):
         raise ModelFileError("the far field needs the segment the members were trained at: their records do not "
                              "name one reference point with reference_spread 0; pass the reference explicitly")
-    return [float(value) for value in records[0]["reference_points"][0]]
+    return [float(value) for value in points[0][0]]
 
 
 def _near_region(record: dict, region_cap: tuple[float, float]) -> tuple[float, float]:

@@ -200,7 +200,8 @@ class CostBankApproximator:
         -------
         The packed kernel input (core.dp.kernels.ReferenceValue: states (R, 3) ->
         excess values (R,), cost units, equal to ``predict`` on the rows (states, w_hat, S) up to
-        rounding), or None when a member it needs has no kernel.
+        rounding), or None when a member it needs has no kernel or the bank has a far field
+        (whose value switches with the state; :meth:`near_field` and :meth:`far_field` have kernels).
         """
         from selftrig_ros.core.dp import kernels  # numba: only deciding processes load it
 
