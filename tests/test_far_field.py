@@ -21,7 +21,8 @@ from selftrig_ros.core.dp.grid import GridSpec, GridValueFunction
 from selftrig_ros.core.dp.reference_optimum import solve
 from selftrig_ros.core.dp.value_iteration import SamplingCostConditionedValue, expected_card
 from selftrig_ros.core.errors import ConfigError, ModelFileError
-from selftrig_ros.core.models import add_far_field, assemble_cost_bank, load_value_network
+from selftrig_ros.core.dp.far_field import add_far_field
+from selftrig_ros.core.models import assemble_cost_bank, load_value_network
 from selftrig_ros.core.policies import AdpPolicy
 from selftrig_ros.core.problem import build_tau_max, load_problem
 
@@ -70,7 +71,7 @@ def bank_with_far_field(tmp_path_factory):
     seen = []
     bank, card = add_far_field(bank, card, grid=SMALL_GRID, region_cap=(0.5, 1.2),
                                progress=lambda index, count, cost: seen.append((index, count, cost)))
-    assert seen == [(0, 2, 0.1), (1, 2, 1.0)]
+    assert seen == [(0, 2, "S = 0.1"), (1, 2, "S = 1")]
     path = tmp_path / "bank.pt"
     save_checkpoint(path, bank, card)
     return path, bank, card
@@ -143,7 +144,7 @@ def test_add_far_field_stores_each_knots_solved_grid_as_its_excess(bank_with_far
     assert bank.settings.near_regions == ((0.5, 1.2), (0.4, 0.4))
     np.testing.assert_array_equal(bank.near_region(0.3), [0.4, 0.4])  # between two knots: the smaller
     record = card["training"]["far_field"]
-    assert record["reference"] == [1.0, 1.0] and [k["sampling_cost"] for k in record["knots"]] == [0.1, 1.0]
+    assert record["references"] == [[1.0, 1.0]] and [k["sampling_cost"] for k in record["knots"]] == [0.1, 1.0]
     for knot, far_member in zip((0.1, 1.0), bank.far_members):
         solution = solve(at_cost(knot), TAU_MAX, REFERENCE, SMALL_GRID)
         floor = BellmanOperator(problem=at_cost(knot), tau_max=TAU_MAX).value_lower_bound(REFERENCE[None, :])[0]
@@ -200,3 +201,61 @@ def test_selftrig_bank_adds_the_far_field_it_is_asked_for(tmp_path, capsys):
     assert card["training"]["far_field"]["grid"]["shape"] == [7, 7, 8]
     assert main(["bank", *paths, "--far-field-grid", "7,7,2", "--out", str(tmp_path), "--name", "other"]) != 0
     assert "grid shape" in capsys.readouterr().err
+
+
+SEGMENTS = [[1.0, 1.0], [0.6, 0.15]]
+
+
+def saved_network(tmp_path):
+    """A single-S network of two training segments (the three-segment tradeoff network's kind of card)."""
+    path = tmp_path / "network.pt"
+    training = {"sampling_boxes": [[0.7, 0.4, 0.4], [0.3, 1.5, 1.5]], "reference_points": SEGMENTS,
+                "reference_spread": 0.3}
+    card = expected_card(at_cost(0.1), TAU_MAX) | {"value_baseline": "sampling_lower_bound", "steps": 4,
+                                                    "converged": True, "wall_time_s": 1.0, "training": training}
+    save_checkpoint(path, polynomial_member(2.0), card, overwrite=True)
+    return path
+
+
+def test_a_network_gets_one_grid_per_training_segment_and_decides_on_the_nearest(tmp_path):
+    from selftrig_ros.core.artifacts import load_checkpoint
+    from selftrig_ros.core.dp.approximators import FarFieldApproximator
+
+    network, card = load_checkpoint(saved_network(tmp_path))
+    far_network, far_card = add_far_field(network, card, grid=SMALL_GRID, region_cap=(0.5, 1.6))
+    assert isinstance(far_network, FarFieldApproximator)
+    assert far_network.settings.near_region == (0.5, 1.5)  # the cap within the widest training box
+    assert [entry["reference"] for entry in far_card["training"]["far_field"]["solves"]] == SEGMENTS
+    path = tmp_path / "far.pt"
+    save_checkpoint(path, far_network, far_card)
+    loaded, _ = load_value_network(path, at_cost(0.1), TAU_MAX)
+    assert isinstance(loaded.predict, RegionalValue)
+    policy = AdpPolicy(problem=at_cost(0.1), tau_max=TAU_MAX, value_fn=loaded.predict)
+    assert policy.compiled
+    alone = load_value_network(tmp_path / "network.pt", at_cost(0.1), TAU_MAX)[0].predict
+    for index, segment in enumerate(SEGMENTS):
+        w_hat = np.array(segment) + 0.05  # transmitted near this segment: its grid decides beyond the region
+        solution = solve(at_cost(0.1), TAU_MAX, np.array(segment), SMALL_GRID)
+        grid_policy = AdpPolicy(problem=at_cost(0.1), tau_max=TAU_MAX, value_fn=lambda f, g=solution.value_fn: g(f))
+        near_policy = AdpPolicy(problem=at_cost(0.1), tau_max=TAU_MAX, value_fn=alone)
+        for state, expected in ((NEAR[0], near_policy), (FAR[0], grid_policy), (FAR[1], grid_policy)):
+            decision = policy.decide(state, w_hat)
+            assert decision.tau == pytest.approx(expected.intervals(state[None], w_hat[None])[0][0], rel=1e-9)
+            assert decision.info.get("far_field", False) == (expected is grid_policy)
+    with pytest.raises(ModelFileError, match="far field already"):
+        add_far_field(far_network, far_card, grid=SMALL_GRID, region_cap=(0.5, 1.6))
+    with pytest.raises(ModelFileError, match="baseline"):
+        add_far_field(network, card | {"value_baseline": "other"}, grid=SMALL_GRID, region_cap=(0.5, 1.6))
+
+
+def test_selftrig_far_field_writes_the_network_with_its_grids(tmp_path, capsys):
+    from selftrig_ros.cli import main
+
+    assert main(["far-field", str(saved_network(tmp_path)), "--far-field-grid", "7,7,8", "--far-field-box", "3",
+                 "--far-field-reference", "1,1", "--out", str(tmp_path), "--name", "far"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    loaded, card = load_value_network(tmp_path / "far.pt", at_cost(0.1), TAU_MAX)
+    assert isinstance(loaded.predict, RegionalValue) and card["training"]["far_field"]["references"] == [[1.0, 1.0]]
+    assert main(["far-field", str(tmp_path / "far.pt"), "--far-field-grid", "7,7,8", "--out", str(tmp_path),
+                 "--name", "again"]) != 0
+    assert "far field already" in capsys.readouterr().err

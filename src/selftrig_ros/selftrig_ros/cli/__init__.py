@@ -36,6 +36,7 @@ SUBCOMMANDS: dict[str, str] = {
     "demo": "demo",
     "optimum": "optimum",
     "bank": "bank",
+    "far-field": "far_field",
 }
 
 

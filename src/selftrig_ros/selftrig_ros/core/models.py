@@ -18,11 +18,11 @@ from selftrig_ros.core.paths import VALUE_NET_FILE, default_models_dir, default_
 
 SAMPLING_COST_PATH = "problem.cost.sampling_cost"
 #: What a bank member's record keeps of its training: where its states were drawn (a far field
-#: needs them, core.models.add_far_field).
+#: needs them, core.dp.far_field.add_far_field).
 _TRAINING_DOMAIN = ("sampling_boxes", "reference_points", "reference_spread")
 
 __all__ = ["VALUE_NET_FILE", "default_value_net_path", "limit_torch_threads", "load_value_network",
-           "load_value_network_if_present", "find_value_network", "assemble_cost_bank", "add_far_field"]
+           "load_value_network_if_present", "find_value_network", "assemble_cost_bank"]
 
 
 def limit_torch_threads() -> None:
@@ -229,97 +229,3 @@ def assemble_cost_bank(paths: Iterable[Path]):
     }
     return bank, card
 
-
-def add_far_field(bank, card: dict, *, grid, region_cap: tuple[float, float], reference=None, progress=None):
-    """The bank with a grid far field: at each knot the grid optimum of the segment model.
-
-    Parameters
-    ----------
-    bank, card : a ``cost_bank`` without a far field and its model card (:func:`assemble_cost_bank`);
-        the grids are solved for the card's problem and tau_max, at each knot's S.
-    grid : core.dp.grid.GridSpec of the far field (its box should hold the states the robot can
-        be in: beyond it the grid clips).
-    region_cap : (position [m], heading [rad]) half widths of the largest near region; member k
-        decides only inside the smaller of this and the widest box it was trained on
-        (``sampling_boxes`` in its record), the grid of knot k everywhere else.
-    reference : (2,) the segment's (v_r, w_r); None = the one every member was trained at (its
-        record's ``reference_points``, a single point with ``reference_spread`` 0).
-    progress : called with (knot index, knot count, S) before each solve (the CLI drives tqdm).
-
-    Returns
-    -------
-    (bank, card): the bank with ``far_members`` (grid_value, each the solved value's excess over
-    S V_lb1) and ``near_regions``; the card records per knot the region, the grid's backups,
-    residual, convergence and wall time under ``training.far_field``.
-
-    Raises
-    ------
-    ModelFileError
-        The bank has a far field already, the members' reference is not one point, or the
-        card's tau_max is not the one its problem builds here.
-    """
-    import dataclasses
-
-    import numpy as np
-
-    from selftrig_ros.core.dp.approximators import (CostBankApproximator, CostBankSettings, GridValueApproximator,
-                                                    GridValueSettings)
-    from selftrig_ros.core.dp.bellman import BellmanOperator
-    from selftrig_ros.core.dp.reference_optimum import solve
-    from selftrig_ros.core.dp.value_iteration import jsonable
-    from selftrig_ros.core.problem import build_tau_max, load_problem
-
-    if bank.has_far_field:
-        raise ModelFileError("this bank has a far field already")
-    problem = load_problem(card["problem"])
-    tau_max = build_tau_max(problem)
-    if jsonable(tau_max.describe()) != card["tau_max"]:
-        raise ModelFileError(f"the bank's tau_max {card['tau_max']!r} is not the one its problem builds here "
-                             f"({jsonable(tau_max.describe())!r})")
-    records = card["training"]["bank"]
-    w_hat = np.asarray(reference if reference is not None else _members_reference(records), dtype=np.float64)
-    settings = GridValueSettings(shape=grid.shape, half_width=grid.half_width, position_scale=grid.position_scale,
-                                 heading_scale=grid.heading_scale)
-    far_members, regions, solves = [], [], []
-    for index, (knot, record) in enumerate(zip(bank.settings.knots, records)):
-        if progress is not None:
-            progress(index, len(records), knot)
-        at_knot = dataclasses.replace(problem, cost=dataclasses.replace(problem.cost, sampling_cost=float(knot)))
-        solution = solve(at_knot, tau_max, w_hat, grid)
-        floor = float(BellmanOperator(problem=at_knot, tau_max=tau_max).value_lower_bound(w_hat[None, :])[0])
-        member = GridValueApproximator(settings, bank.domain)
-        member.set_values(solution.value_fn.values - floor)
-        far_members.append(member)
-        regions.append(_near_region(record, region_cap))
-        solves.append({"sampling_cost": knot, "near_region": list(regions[-1]), "backups": solution.iterations,
-                       "residual": solution.residual, "converged": solution.converged,
-                       "wall_time_s": solution.wall_time})
-    bank_settings = CostBankSettings(knots=bank.settings.knots, members=bank.settings.members,
-                                     far_members=tuple(member.config() for member in far_members),
-                                     near_regions=tuple(regions))
-    with_far = CostBankApproximator(bank_settings, bank.domain, bank.members, far_members)
-    card = json.loads(json.dumps(card))
-    card["training"]["far_field"] = {"reference": w_hat.tolist(), "grid": dataclasses.asdict(grid),
-                                     "region_cap": list(region_cap), "knots": solves}
-    card["converged"] = bool(card["converged"]) and all(entry["converged"] for entry in solves)
-    return with_far, card
-
-
-def _members_reference(records: list[dict]) -> list[float]:
-    """The one (v_r, w_r) every bank member was trained at, from their records."""
-    points = [record.get("reference_points") for record in records]
-    one_point = all(point == points[0] for point in points) and isinstance(points[0], list) and len(points[0]) == 1
-    if not (one_point and all(record.get("reference_spread") == 0 for record in records)):
-        raise ModelFileError("the far field needs the segment the members were trained at: their records do not "
-                             "name one reference point with reference_spread 0; pass the reference explicitly")
-    return [float(value) for value in points[0][0]]
-
-
-def _near_region(record: dict, region_cap: tuple[float, float]) -> tuple[float, float]:
-    """Where a member may decide: the cap, within the widest box it was trained on (if recorded)."""
-    position, heading = (float(value) for value in region_cap)
-    boxes = record.get("sampling_boxes") or []
-    if boxes:
-        position = min(position, max(float(box[1]) for box in boxes))
-        heading = min(heading, max(float(box[2]) for box in boxes))
-    return position, heading

@@ -344,13 +344,28 @@ class LowerBoundedValue(_BaselinedValue):
     def __init__(self, inner: ValueApproximator, *, problem: ProblemConfig, tau_max) -> None:
         self.inner = inner
         self.kind = inner.kind
-        self.predict = FlooredValue(inner.predict, problem=problem, tau_max=tau_max)
+        self.problem = problem
+        self.tau_max = tau_max
+        self.predict = decision_value(inner, lambda piece: piece.predict, problem=problem, tau_max=tau_max)
+        self._bounds = BellmanOperator(problem=problem, tau_max=tau_max)
 
     def _floor(self, features: np.ndarray) -> np.ndarray:
-        return self.predict.lower_bound(features[:, 3:])
+        return self._bounds.value_lower_bound(features[:, 3:])
 
     def clone(self) -> "LowerBoundedValue":
-        return LowerBoundedValue(self.inner.clone(), problem=self.predict.problem, tau_max=self.predict.tau_max)
+        return LowerBoundedValue(self.inner.clone(), problem=self.problem, tau_max=self.tau_max)
+
+
+def decision_value(inner, excess_of: Callable[[Any], Any], *, problem: ProblemConfig,
+                   tau_max) -> FlooredValue | RegionalValue:
+    """V = V_lb + excess_of(inner) as a FlooredValue; for an approximator with a far field (a
+    cost bank's, a far_field network's) the RegionalValue of its two pieces, each floored, in its
+    near region at the problem's S (core.dp.bellman.RegionalValue: each decides in its region)."""
+    if not getattr(inner, "has_far_field", False):
+        return FlooredValue(excess_of(inner), problem=problem, tau_max=tau_max)
+    near, far = (FlooredValue(excess_of(piece), problem=problem, tau_max=tau_max)
+                 for piece in (inner.near_field(), inner.far_field()))
+    return RegionalValue(near, far, inner.near_region(problem.cost.sampling_cost))
 
 
 class _ExcessAtSamplingCost:
@@ -397,13 +412,10 @@ class SamplingCostConditionedValue(_BaselinedValue):
         self.problem = problem
         self.tau_max = tau_max
         cost = problem.cost.sampling_cost
-        excess = _ExcessAtSamplingCost(inner, cost)
-        self.predict: FlooredValue | RegionalValue = FlooredValue(excess, problem=problem, tau_max=tau_max)
-        if getattr(inner, "has_far_field", False):  # a bank with a far field: each piece decides in its region
-            near, far = (FlooredValue(_ExcessAtSamplingCost(piece, cost), problem=problem, tau_max=tau_max)
-                         for piece in (inner.near_field(), inner.far_field()))  # type: ignore[attr-defined]
-            self.predict = RegionalValue(near, far, inner.near_region(cost))  # type: ignore[attr-defined]
-        self._unit = FlooredValue(excess, problem=_with_sampling_cost(problem, 1.0), tau_max=tau_max)
+        self.predict = decision_value(inner, lambda piece: _ExcessAtSamplingCost(piece, cost), problem=problem,
+                                      tau_max=tau_max)
+        self._unit = FlooredValue(_ExcessAtSamplingCost(inner, cost), problem=_with_sampling_cost(problem, 1.0),
+                                  tau_max=tau_max)
 
     def with_sampling_cost(self, sampling_cost: float) -> "SamplingCostConditionedValue":
         """The same network answering for another S (validated against the trained range); shares the weights."""

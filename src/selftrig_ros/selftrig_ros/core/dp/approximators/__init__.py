@@ -25,6 +25,9 @@ The paper advocates no architecture; the user picks one by configuration:
 ``"grid_value"``
     A solved grid value of one segment model (core.dp.reference_optimum.solve), multilinear on
     a warped grid; not fitted: it is a cost bank's far field.
+``"far_field"``
+    A single-S network (``near``) with the solved grid of each training reference beside it,
+    deciding outside its near region (assembled by ``selftrig far-field``).
 ``"cost_bank"``
     One network per sampling cost S_k (``members``, any of the kinds above), blended linearly in
     log S between neighbouring knots: a value for every S in [S_1, S_K] from networks trained at
@@ -39,7 +42,7 @@ the box; callers that must count such states use :func:`clip_features`.
 :func:`desired_properties` measures the paper's Desired Properties (i)-(iii) for one update.
 
 The package: :mod:`.base` (the protocol, normalisation, settings and parameter plumbing),
-:mod:`.mlp`, :mod:`.local` (rbf, grid), :mod:`.quadratic_residual`, :mod:`.polynomial`, :mod:`.grid_value`, :mod:`.cost_bank`, :mod:`.properties`; the
+:mod:`.mlp`, :mod:`.local` (rbf, grid), :mod:`.quadratic_residual`, :mod:`.polynomial`, :mod:`.grid_value`, :mod:`.far_field`, :mod:`.cost_bank`, :mod:`.properties`; the
 factory :func:`make_approximator` is here.
 """
 
@@ -52,6 +55,7 @@ import numpy as np
 from selftrig_ros.core.dp.approximators.base import (FEATURES, ValueApproximator, _settings_from_config, _torch_generator,
                                                   clip_features)
 from selftrig_ros.core.dp.approximators.cost_bank import CostBankApproximator, CostBankSettings
+from selftrig_ros.core.dp.approximators.far_field import FarFieldApproximator, FarFieldSettings
 from selftrig_ros.core.dp.approximators.grid_value import GridValueApproximator, GridValueSettings
 from selftrig_ros.core.dp.approximators.local import GridApproximator, GridSettings, RBFApproximator, RBFSettings
 from selftrig_ros.core.dp.approximators.mlp import MLPApproximator, MLPSettings
@@ -65,8 +69,8 @@ from selftrig_ros.core.errors import ConfigError, ConfigTypeError
 __all__ = ["FEATURES", "ValueApproximator", "clip_features", "desired_properties", "make_approximator",
            "quadratic_features", "MLPSettings", "MLPApproximator", "RBFSettings", "RBFApproximator", "GridSettings",
            "GridApproximator", "QuadraticResidualSettings", "QuadraticResidualApproximator", "PolynomialSettings",
-           "PolynomialApproximator", "GridValueSettings", "GridValueApproximator", "CostBankSettings",
-           "CostBankApproximator"]
+           "PolynomialApproximator", "GridValueSettings", "GridValueApproximator", "FarFieldSettings",
+           "FarFieldApproximator", "CostBankSettings", "CostBankApproximator"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -75,18 +79,18 @@ __all__ = ["FEATURES", "ValueApproximator", "clip_features", "desired_properties
 
 _KINDS = {"mlp": MLPSettings, "rbf": RBFSettings, "grid": GridSettings,
           "quadratic_residual": QuadraticResidualSettings, "polynomial": PolynomialSettings,
-          "grid_value": GridValueSettings, "cost_bank": CostBankSettings}
+          "grid_value": GridValueSettings, "far_field": FarFieldSettings, "cost_bank": CostBankSettings}
 
 
 def make_approximator(config: Mapping, *, domain: Domain, rng: np.random.Generator) -> ValueApproximator:
-    """Build an approximator from ``{"kind": "mlp" | "rbf" | "grid" | "quadratic_residual" | "polynomial" | "grid_value" | "cost_bank", ...}``.
+    """Build an approximator from ``{"kind": "mlp" | "rbf" | "grid" | "quadratic_residual" | "polynomial" | "grid_value" | "far_field" | "cost_bank", ...}``.
 
     Parameters
     ----------
     config : mapping
         ``kind`` plus the keys of :class:`MLPSettings`, :class:`RBFSettings`,
         :class:`GridSettings`, :class:`QuadraticResidualSettings`, :class:`PolynomialSettings`,
-        :class:`GridValueSettings` or :class:`CostBankSettings`
+        :class:`GridValueSettings`, :class:`FarFieldSettings` or :class:`CostBankSettings`
         (missing keys take their defaults; a bank's members are built in order, each drawing from
         ``rng`` as it would alone, then its far-field members). A ``domain`` entry, as written
         by ``config()``, is accepted when it equals ``domain``.
@@ -125,6 +129,9 @@ def make_approximator(config: Mapping, *, domain: Domain, rng: np.random.Generat
         return PolynomialApproximator(settings, domain)
     if kind == "grid_value":
         return GridValueApproximator(settings, domain)
+    if kind == "far_field":
+        return FarFieldApproximator(settings, domain, make_approximator(settings.near, domain=domain, rng=rng),
+                                    [make_approximator(grid, domain=domain, rng=rng) for grid in settings.grids])
     if kind == "cost_bank":
         return CostBankApproximator(settings, domain,
                                     [make_approximator(member, domain=domain, rng=rng) for member in settings.members],
