@@ -155,13 +155,12 @@ def _at_cost(problem: ProblemConfig, sampling_cost: float) -> ProblemConfig:
 
 def _members_reference(records: list[dict]) -> list[list[float]]:
     """[the one (v_r, w_r)] every bank member was trained at, from their records."""
-    points = [record.get("reference_points") for record in records]
-    first = points[0]
-    one_point = isinstance(first, list) and len(first) == 1 and all(point == first for point in points)
+    points = [record.get("reference_points") or [] for record in records]
+    one_point = len(points[0]) == 1 and all(point == points[0] for point in points)
     if not (one_point and all(record.get("reference_spread") == 0 for record in records)):
         raise ModelFileError("the far field needs the segment the members were trained at: their records do not "
                              "name one reference point with reference_spread 0; pass the reference explicitly")
-    return [[float(value) for value in first[0]]]
+    return [[float(value) for value in points[0][0]]]
 
 
 def _near_region(training: dict, region_cap: tuple[float, float]) -> tuple[float, float]:
