@@ -201,6 +201,17 @@ def test_compiled_decisions_equal_numpy_for_the_sampling_cost_bank_between_knots
     _assert_same_decisions(AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value.predict), problem, 300, 7)
 
 
+def test_compiled_decisions_equal_numpy_for_the_tradeoff_network_with_its_far_field():
+    problem = load_problem("tradeoff")
+    tau_max = build_tau_max(problem)
+    value, _ = load_value_network(MODELS / "value_net_tradeoff_far.pt", problem, tau_max)
+    assert isinstance(value, LowerBoundedValue) and value.inner.kind == "far_field"
+    # One grid per segment: the states below fall on both sides of the near region, at references
+    # spread over the domain (each nearest to one of the three segments).
+    assert isinstance(value.predict, RegionalValue)
+    _assert_same_decisions(AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value.predict), problem, 300, 11)
+
+
 def test_compiled_decisions_equal_numpy_without_a_known_floor_and_follow_training():
     rng = np.random.default_rng(8)
     tau_max = ConstantTauMax(problem=PROBLEM, value=0.6)
