@@ -22,7 +22,7 @@ import json
 from pathlib import Path
 
 from selftrig_ros.cli.far_field import add_far_field_arguments, summary, with_far_field
-from selftrig_ros.cli.train import check_writable
+from selftrig_ros.cli.train import output_network
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,14 +42,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from selftrig_ros.core.artifacts import save_checkpoint
     from selftrig_ros.core.models import assemble_cost_bank, limit_torch_threads
-    from selftrig_ros.core.paths import default_models_dir
 
     limit_torch_threads()
-    out = args.out or default_models_dir()
-    network = out / f"{args.name}.pt"
-    if network.exists() and not args.force:
-        raise FileExistsError(f"{network} exists; pass --force to overwrite it")
-    check_writable(out)
+    network = output_network(args.out, args.name, overwrite=args.force)
     bank, card = assemble_cost_bank(args.members)
     if args.far_field_grid is not None:
         bank, card = with_far_field(bank, card, args)

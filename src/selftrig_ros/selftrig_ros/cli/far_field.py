@@ -16,7 +16,7 @@ import argparse
 from pathlib import Path
 
 from selftrig_ros.cli.options import GRID_SHAPE, Bounded, NumberList
-from selftrig_ros.cli.train import check_writable
+from selftrig_ros.cli.train import output_network
 
 #: ``--references``: (v_r, w_r) pairs separated by ``;``.
 REFERENCE = NumberList(Bounded(float), count=2)
@@ -89,14 +89,9 @@ def summary(card: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     from selftrig_ros.core.artifacts import load_checkpoint, save_checkpoint
     from selftrig_ros.core.models import limit_torch_threads
-    from selftrig_ros.core.paths import default_models_dir
 
     limit_torch_threads()
-    out = args.out or default_models_dir()
-    network_path = out / f"{args.name}.pt"
-    if network_path.exists() and not args.force:
-        raise FileExistsError(f"{network_path} exists; pass --force to overwrite it")
-    check_writable(out)
+    network_path = output_network(args.out, args.name, overwrite=args.force)
     network, card = load_checkpoint(args.model)
     network, card = with_far_field(network, card, args)
     save_checkpoint(network_path, network, card, overwrite=True)

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from selftrig_ros.cli.options import COUNT, SEED, add_problem_arguments, problem_from_args
+from selftrig_ros.cli.train import output_network
 from selftrig_ros.core.paths import VALUE_NET_FILE
 
 
@@ -33,17 +34,14 @@ def run(args: argparse.Namespace) -> int:
     from selftrig_ros.core.dp.belief_tuning import BeliefTuningConfig, fine_tune_belief
     from selftrig_ros.core.models import load_value_network
     from selftrig_ros.core.estimation.particle_filter import FilterSettings
-    from selftrig_ros.core.paths import default_models_dir, default_value_net_path
+    from selftrig_ros.core.paths import default_value_net_path
     from selftrig_ros.core.problem import build_tau_max
     from selftrig_ros.core.stability.taumax import file_sha256
     from selftrig_ros.core.dp.value_iteration import jsonable
 
     problem = problem_from_args(args)
     base = args.base or default_value_net_path()
-    out = args.out or default_models_dir()
-    network = out / f"{args.name}.pt"
-    if network.exists() and not args.force:
-        raise FileExistsError(f"{network} exists; pass --force to overwrite it")
+    network = output_network(args.out, args.name, overwrite=args.force)
     tau_max = build_tau_max(problem)
     value, base_card = load_value_network(base, problem, tau_max)
     config = BeliefTuningConfig(seed=args.seed)

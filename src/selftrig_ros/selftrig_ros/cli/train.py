@@ -59,6 +59,20 @@ def load_training_preset(source: str) -> dict:
     return mapping
 
 
+def output_network(out: Path | None, name: str, *, overwrite: bool) -> Path:
+    """Where a command writes its network: ``out`` (default: the models directory) / ``name``.pt,
+    refused if it exists unless ``overwrite`` (FileExistsError naming --force), the directory
+    proven writable first (OSError), before minutes of work."""
+    from selftrig_ros.core.paths import default_models_dir
+
+    directory = out or default_models_dir()
+    network = directory / f"{name}.pt"
+    if network.exists() and not overwrite:
+        raise FileExistsError(f"{network} exists; pass --force to overwrite it")
+    check_writable(directory)
+    return network
+
+
 def check_writable(directory: Path) -> None:
     """Create ``directory`` and prove a file can be written there, before minutes of training (OSError if not)."""
     import tempfile
@@ -82,17 +96,13 @@ def run(args: argparse.Namespace) -> int:
 
     from selftrig_ros.core.artifacts import save_checkpoint
     from selftrig_ros.core.models import limit_torch_threads
-    from selftrig_ros.core.paths import default_models_dir
     from selftrig_ros.core.problem import build_tau_max
     from selftrig_ros.core.dp.value_iteration import model_card, train_value_function, training_config
 
     problem = problem_from_args(args)
     limit_torch_threads()
-    out = args.out or default_models_dir()
-    network = out / f"{args.name}.pt"
-    if network.exists() and not (args.force or args.resume):
-        raise FileExistsError(f"{network} exists; pass --force to overwrite it")
-    check_writable(out)
+    network = output_network(args.out, args.name, overwrite=args.force or args.resume)
+    out = network.parent
     tau_max = build_tau_max(problem)
     mapping = load_training_preset(args.training or default_training_preset(args.config))
     overrides = [f"{key}={value}" for key, value in QUICK_BUDGET.items()] if args.quick else []
