@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from selftrig_ros.core.config import Domain
+from selftrig_ros.core.dp.approximators.far_field import near_region_pair
 from selftrig_ros.core.dp.bellman import inside_region
 from selftrig_ros.core.errors import ConfigError, ModelFileError
 from selftrig_ros.core.validation import as_batch, finite_number
@@ -70,16 +71,8 @@ class CostBankSettings:
         for member in far:
             if not isinstance(member, Mapping) or member.get("kind") != "grid_value":
                 raise ConfigError(f"each far member must be a grid_value configuration, got {member!r}")
-        checked = []
-        for region in regions:
-            if isinstance(region, (str, bytes)) or not isinstance(region, (list, tuple)) or len(region) != 2:
-                raise ConfigError(f"each near region must be (position half width [m], heading half width [rad]), "
-                                  f"got {region!r}")
-            position = finite_number("near region position half width", region[0], above=0)
-            heading = finite_number("near region heading half width", region[1], above=0)
-            checked.append((position, heading))
         object.__setattr__(self, "far_members", tuple(dict(member) for member in far))
-        object.__setattr__(self, "near_regions", tuple(checked))
+        object.__setattr__(self, "near_regions", tuple(near_region_pair(region) for region in regions))
 
     @property
     def sampling_cost_range(self) -> tuple[float, float]:

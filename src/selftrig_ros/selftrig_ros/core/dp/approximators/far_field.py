@@ -49,14 +49,19 @@ class FarFieldSettings:
             references.append(tuple(finite_number("reference entry", value) for value in reference))
         if len(references) != len(self.grids):
             raise ConfigError(f"need one reference per grid ({len(self.grids)}), got {len(references)}")
-        region = self.near_region
-        if isinstance(region, (str, bytes)) or not isinstance(region, (list, tuple)) or len(region) != 2:
-            raise ConfigError(f"near_region must be (position half width [m], heading half width [rad]), got {region!r}")
         object.__setattr__(self, "near", dict(self.near))
         object.__setattr__(self, "grids", tuple(dict(grid) for grid in self.grids))
         object.__setattr__(self, "references", tuple(references))
-        object.__setattr__(self, "near_region", (finite_number("near region position half width", region[0], above=0),
-                                                 finite_number("near region heading half width", region[1], above=0)))
+        object.__setattr__(self, "near_region", near_region_pair(self.near_region))
+
+
+def near_region_pair(region: Any) -> tuple[float, float]:
+    """A near region as (position half width [m], heading half width [rad]), both finite and > 0
+    (ConfigError naming the value otherwise)."""
+    if isinstance(region, (str, bytes)) or not isinstance(region, (list, tuple)) or len(region) != 2:
+        raise ConfigError(f"a near region must be (position half width [m], heading half width [rad]), got {region!r}")
+    return (finite_number("near region position half width", region[0], above=0),
+            finite_number("near region heading half width", region[1], above=0))
 
 
 class ReferenceGrids:
