@@ -259,3 +259,26 @@ def test_selftrig_far_field_writes_the_network_with_its_grids(tmp_path, capsys):
     assert main(["far-field", str(tmp_path / "far.pt"), "--far-field-grid", "7,7,8", "--out", str(tmp_path),
                  "--name", "again"]) != 0
     assert "far field already" in capsys.readouterr().err
+
+
+def test_the_controller_policy_knows_the_references_its_value_was_trained_on():
+    """The shipped bank is a (1, 1)-segment value, the tradeoff network one of three segments
+    +-0.3, the paper network one of the whole reference box: a decision elsewhere says so (the
+    trigger controller counts them in /diagnostics)."""
+    import json
+    from pathlib import Path
+
+    from selftrig_ros.core.models import trained_references
+    from selftrig_ros.nodes.trigger_controller import ControllerParams, build_policy
+
+    models = Path(__file__).resolve().parents[1] / "models"
+    assert trained_references(json.loads((models / "value_net.json").read_text())) is None
+    network = trained_references(json.loads((models / "value_net_tradeoff_far.json").read_text()))
+    assert network.half_width == 0.3 and network.covers(np.array([0.8, 0.4])) and not network.covers([1.5, 0.5])
+    cfg = ControllerParams(policy="adp", problem="tradeoff", sampling_cost=0.05,
+                           model_path=str(models / "value_net_tradeoff_s.pt"))
+    policy, reason = build_policy(cfg, cfg.problem_config())
+    assert reason is None
+    state = np.array([0.1, 0.2, 0.1])
+    assert "off_trained_references" not in policy.decide(state, np.array([1.0, 1.0])).info
+    assert policy.decide(state, np.array([0.6, 0.15])).info["off_trained_references"] is True

@@ -22,7 +22,7 @@ SAMPLING_COST_PATH = "problem.cost.sampling_cost"
 _TRAINING_DOMAIN = ("sampling_boxes", "reference_points", "reference_spread")
 
 __all__ = ["VALUE_NET_FILE", "default_value_net_path", "limit_torch_threads", "load_value_network",
-           "load_value_network_if_present", "find_value_network", "assemble_cost_bank"]
+           "load_value_network_if_present", "find_value_network", "assemble_cost_bank", "trained_references"]
 
 
 def limit_torch_threads() -> None:
@@ -229,3 +229,21 @@ def assemble_cost_bank(paths: Iterable[Path]):
     }
     return bank, card
 
+
+
+def trained_references(card: dict):
+    """The transmitted references a network's card says it was trained on
+    (core.policies.TrainedReferences), or None when the card does not restrict them (references
+    drawn over the whole domain): ``training.reference_points`` and ``reference_spread``; for a
+    cost bank those of its members, all of which must name them."""
+    import numpy as np
+
+    from selftrig_ros.core.policies import TrainedReferences
+
+    training = card.get("training") or {}
+    records = training.get("bank") or [training]
+    if any(not record.get("reference_points") or record.get("reference_spread") is None for record in records):
+        return None
+    points = np.concatenate([np.asarray(record["reference_points"], dtype=np.float64).reshape(-1, 2)
+                             for record in records])
+    return TrainedReferences(points=points, half_width=max(float(record["reference_spread"]) for record in records))

@@ -120,6 +120,22 @@ class PeriodicPolicy:
         return Decision(tau=min(self.period, bound), tau_max=bound, u=u, info={"clipped": self.period > bound})
 
 
+@dataclass(frozen=True)
+class TrainedReferences:
+    """The transmitted references a value was trained on: within ``half_width`` (max norm) of one
+    of ``points`` (K, 2) (v_r [m/s], w_r [rad/s]) (core.models.trained_references reads them from a
+    model card). A value fitted at one segment says nothing about another: a decision whose w_hat
+    lies outside says so in its ``info``."""
+
+    points: np.ndarray
+    half_width: float
+
+    def covers(self, w_hat: np.ndarray) -> bool:
+        """Whether the reference (2,) lies in the trained set (1e-9 of rounding allowed)."""
+        distance = np.abs(np.asarray(w_hat, dtype=np.float64).reshape(1, 2) - self.points).max(axis=1)
+        return bool(distance.min() <= self.half_width + 1e-9)
+
+
 class AdpPolicy:
     """The paper's policy: tau* = argmin over [tau_min, tau_max] of Q(x_hat, w_hat, tau; V).
 
@@ -136,18 +152,21 @@ class AdpPolicy:
     value function, and :meth:`intervals` always, use numpy. A
     :class:`~selftrig_ros.core.dp.bellman.RegionalValue` (a cost bank with a grid far field)
     has one compiled decision per piece, chosen by the state's region; a decision on the far
-    piece says so in its ``info`` (``{"far_field": True}``).
+    piece says so in its ``info`` (``{"far_field": True}``), and one at a reference outside
+    ``trained_references`` (when given) too (``"off_trained_references"``).
     """
 
     name = "adp"
 
     def __init__(self, *, problem: ProblemConfig, tau_max, value_fn: ValueFunction,
-                 coarse_points: int = 16, fine_points: int = 8, settings: BellmanSettings | None = None) -> None:
+                 coarse_points: int = 16, fine_points: int = 8, settings: BellmanSettings | None = None,
+                 trained_references: TrainedReferences | None = None) -> None:
         if coarse_points < 3 or fine_points < 2:
             raise ConfigError(f"need coarse_points >= 3 and fine_points >= 2, got {coarse_points}, {fine_points}")
         self._problem = problem
         self._operator = BellmanOperator(problem=problem, tau_max=tau_max, settings=settings)
         self._value_fn = value_fn
+        self._trained_references = trained_references
         self._coarse = np.linspace(0.0, 1.0, coarse_points)
         self._fine = np.linspace(0.0, 1.0, fine_points + 2)[1:-1]
         # A RegionalValue decides on one piece per state, each on its own compiled decision.
@@ -202,6 +221,8 @@ class AdpPolicy:
         x, w, u = _inputs(self._problem, estimate, w_hat)
         far = self._region is not None and not self._region.inside(x)[0]
         info = {"far_field": True} if far else {}
+        if self._trained_references is not None and not self._trained_references.covers(w[0]):
+            info["off_trained_references"] = True
         compiled = self._far_compiled if far else self._compiled
         if compiled is None:
             tau, q, upper = self.intervals(x, w)
@@ -305,10 +326,10 @@ POLICY_NAMES = ("adp", "tau_max", "periodic", "event", "rollout")
 
 def make_policy(name: str, *, problem: ProblemConfig, tau_max, value_fn: ValueFunction | None = None,
                 period: float = 0.3, event_sigma: float = 0.5, event_epsilon: float = 0.05,
-                rng: np.random.Generator | None = None) -> Policy:
+                rng: np.random.Generator | None = None, trained_references: TrainedReferences | None = None) -> Policy:
     """Build a policy by name (one of :data:`POLICY_NAMES`).
 
-    ``adp`` and ``rollout`` need ``value_fn``; ``rollout`` also an ``rng``.
+    ``adp`` and ``rollout`` need ``value_fn`` (``trained_references``: AdpPolicy's); ``rollout`` also an ``rng``.
     """
     if name == "tau_max":
         return TauMaxPolicy(problem=problem, tau_max=tau_max)
@@ -319,7 +340,7 @@ def make_policy(name: str, *, problem: ProblemConfig, tau_max, value_fn: ValueFu
     if name in ("adp", "rollout"):
         if value_fn is None:
             raise ConfigError(f"policy {name!r} needs a value function (a trained model)")
-        adp = AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value_fn)
+        adp = AdpPolicy(problem=problem, tau_max=tau_max, value_fn=value_fn, trained_references=trained_references)
         if name == "adp":
             return adp
         if rng is None:

@@ -149,26 +149,27 @@ def build_policy(cfg: ControllerParams, problem: ProblemConfig, tau_max=None):
         return make_policy(cfg.policy, **common), None
     path = Path(cfg.model_path) if cfg.model_path else None  # None: the shipped network made for this problem
     try:
-        value_fn = load_value_function(path, problem, tau_max)
+        value_fn, references = load_value_function(path, problem, tau_max)
     except (ModelFileError, OSError, ValueError) as exc:
         if cfg.fallback != "tau_max":
             raise ModelFileError(f"policy adp cannot load its model: {exc} "
                                  "(pass -p fallback:=tau_max to run the tau_max policy instead)") from exc
         return make_policy("tau_max", **common), f"adp model unusable, running tau_max: {exc}"
-    return make_policy("adp", value_fn=value_fn, **common), None
+    return make_policy("adp", value_fn=value_fn, trained_references=references, **common), None
 
 
 def load_value_function(path: Path | None, problem: ProblemConfig, tau_max):
-    """V(features (N, 5)) -> (N,) from a checkpoint written by core.artifacts.save_checkpoint.
+    """(V(features (N, 5)) -> (N,), the references it was trained on or None) from a checkpoint
+    written by core.artifacts.save_checkpoint.
 
     The model card must match ``problem`` (gains, cost, noise, domain, tau_min, tau_max) and
     ``tau_max`` (provider and table checksum): a network trained for another problem would
     otherwise steer the robot silently (core.models.load_value_network names the first mismatch).
     """
-    from selftrig_ros.core.models import load_value_network
+    from selftrig_ros.core.models import load_value_network, trained_references
 
-    approximator, _card = load_value_network(path, problem, tau_max)
-    return approximator.predict
+    approximator, card = load_value_network(path, problem, tau_max)
+    return approximator.predict, trained_references(card)
 
 
 class TriggerController(ConfiguredNode):
@@ -309,6 +310,11 @@ class TriggerController(ConfiguredNode):
             return
         if decision.info.get("far_field"):  # a bank's grid decided: the state left the members' region
             self.diagnostics.count("decisions_far_field")
+        if decision.info.get("off_trained_references"):  # e.g. the (1, 1) bank on another segment
+            self.diagnostics.count("decisions_off_trained_references")
+            self.diagnostics.throttled_warning(
+                "off_trained_references", f"w_hat ({w_hat[0]:g}, {w_hat[1]:g}) lies outside the references the value "
+                "network was trained on: its intervals are not optimal there (README, the sampling-cost bank)")
         chosen = interval = round(decision.tau * NS_PER_S)
         if self.config.transmit_at_reference_changes:
             interval = int(until_reference_change(stamp, chosen, self.config.reference_change_stamps,
